@@ -1,0 +1,144 @@
+"""Sensor data as plain arrays: the interface that both the simulator and recorded datasets fill.
+
+The robot's algorithms see only these types; they never see the simulator or ground truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+def _check_same_length(name: str, n: int, **arrays: NDArray) -> None:
+    for key, arr in arrays.items():
+        if arr.shape[0] != n:
+            raise ValueError(f"{name}.{key} has {arr.shape[0]} rows, expected {n}")
+
+
+def _check_times(name: str, t: NDArray) -> None:
+    if not np.all(np.isfinite(t)):
+        raise ValueError(f"{name}.t_s contains NaN or infinite values")
+    if t.size > 1 and np.any(np.diff(t) < 0):
+        raise ValueError(f"{name}.t_s must be non-decreasing")
+
+
+@dataclass(frozen=True)
+class OdometryLog:
+    """Body-frame velocities; sample ``i`` holds from ``t_s[i]`` until ``t_s[i + 1]``.
+
+    Attributes
+    ----------
+    t_s : ndarray of shape (N,), seconds.
+    v_mps : ndarray of shape (N,), forward speed, m/s.
+    omega_radps : ndarray of shape (N,), yaw rate, rad/s (counter-clockwise positive).
+    """
+
+    t_s: NDArray[np.float64]
+    v_mps: NDArray[np.float64]
+    omega_radps: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        for key in ("t_s", "v_mps", "omega_radps"):
+            object.__setattr__(self, key, np.asarray(getattr(self, key), dtype=float).reshape(-1))
+        _check_same_length("OdometryLog", self.t_s.shape[0], v_mps=self.v_mps, omega_radps=self.omega_radps)
+        _check_times("OdometryLog", self.t_s)
+        if not (np.all(np.isfinite(self.v_mps)) and np.all(np.isfinite(self.omega_radps))):
+            raise ValueError("OdometryLog contains NaN or infinite velocities")
+
+    def __len__(self) -> int:
+        return int(self.t_s.shape[0])
+
+    @classmethod
+    def from_increments(
+        cls, t_s: NDArray[np.float64], ds_m: NDArray[np.float64], dtheta_rad: NDArray[np.float64]
+    ) -> "OdometryLog":
+        """Build from per-interval travelled distance and heading change (e.g. wheel encoders).
+
+        ``ds_m[i]`` and ``dtheta_rad[i]`` happen between ``t_s[i]`` and ``t_s[i + 1]``; the last sample
+        gets zero velocity.
+        """
+        t = np.asarray(t_s, dtype=float)
+        dt = np.diff(t)
+        if np.any(dt <= 0):
+            raise ValueError("from_increments needs strictly increasing times")
+        ds = np.asarray(ds_m, dtype=float)
+        dth = np.asarray(dtheta_rad, dtype=float)
+        if ds.shape[0] != dt.shape[0] or dth.shape[0] != dt.shape[0]:
+            raise ValueError(f"need {dt.shape[0]} increments for {t.shape[0]} times")
+        return cls(t, np.append(ds / dt, 0.0), np.append(dth / dt, 0.0))
+
+
+@dataclass(frozen=True)
+class RangeBearingLog:
+    """Observations of identified objects. ``range_m`` is NaN for a bearing-only sensor.
+
+    Attributes
+    ----------
+    t_s : ndarray of shape (M,)
+    subject : ndarray of shape (M,), integer identity of the observed object
+    range_m : ndarray of shape (M,)
+    bearing_rad : ndarray of shape (M,), in the robot frame, counter-clockwise from the x axis
+    """
+
+    t_s: NDArray[np.float64]
+    subject: NDArray[np.int64]
+    range_m: NDArray[np.float64]
+    bearing_rad: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "t_s", np.asarray(self.t_s, dtype=float).reshape(-1))
+        object.__setattr__(self, "subject", np.asarray(self.subject, dtype=np.int64).reshape(-1))
+        object.__setattr__(self, "range_m", np.asarray(self.range_m, dtype=float).reshape(-1))
+        object.__setattr__(self, "bearing_rad", np.asarray(self.bearing_rad, dtype=float).reshape(-1))
+        n = self.t_s.shape[0]
+        _check_same_length(
+            "RangeBearingLog", n, subject=self.subject, range_m=self.range_m, bearing_rad=self.bearing_rad
+        )
+        _check_times("RangeBearingLog", self.t_s)
+        if not np.all(np.isfinite(self.bearing_rad)):
+            raise ValueError("RangeBearingLog.bearing_rad contains NaN or infinite values")
+
+    def __len__(self) -> int:
+        return int(self.t_s.shape[0])
+
+    def select(self, mask: NDArray[np.bool_]) -> "RangeBearingLog":
+        return RangeBearingLog(self.t_s[mask], self.subject[mask], self.range_m[mask], self.bearing_rad[mask])
+
+
+@dataclass(frozen=True)
+class ScanLog:
+    """Planar range scans. ``ranges_m`` is ``inf`` where nothing was hit within ``max_range_m``.
+
+    Attributes
+    ----------
+    t_s : ndarray of shape (K,)
+    angles_rad : ndarray of shape (B,), beam directions in the sensor frame
+    ranges_m : ndarray of shape (K, B)
+    max_range_m : float
+    T_robot_sensor : ndarray of shape (3,), sensor pose in the robot frame
+    """
+
+    t_s: NDArray[np.float64]
+    angles_rad: NDArray[np.float64]
+    ranges_m: NDArray[np.float64]
+    max_range_m: float
+    T_robot_sensor: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "t_s", np.asarray(self.t_s, dtype=float).reshape(-1))
+        object.__setattr__(self, "angles_rad", np.asarray(self.angles_rad, dtype=float).reshape(-1))
+        object.__setattr__(self, "ranges_m", np.atleast_2d(np.asarray(self.ranges_m, dtype=float)))
+        object.__setattr__(self, "T_robot_sensor", np.asarray(self.T_robot_sensor, dtype=float).reshape(3))
+        if self.ranges_m.shape != (self.t_s.shape[0], self.angles_rad.shape[0]):
+            raise ValueError(
+                f"ScanLog.ranges_m has shape {self.ranges_m.shape}, expected "
+                f"({self.t_s.shape[0]}, {self.angles_rad.shape[0]})"
+            )
+        _check_times("ScanLog", self.t_s)
+        if np.any(np.isnan(self.ranges_m)):
+            raise ValueError("ScanLog.ranges_m contains NaN (use inf for no return)")
+
+    def __len__(self) -> int:
+        return int(self.t_s.shape[0])

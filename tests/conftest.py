@@ -1,0 +1,32 @@
+"""Shared fixtures. Dataset tests skip when data is absent, unless VISNAV_REQUIRE_DATA=1 (CI)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from visnav.datasets.paths import data_root
+
+
+def _require(name: str) -> Path:
+    folder = data_root() / name
+    if folder.is_dir():
+        return folder
+    message = f"dataset {name} not found under {data_root()} (set VISNAV_DATA)"
+    if os.environ.get("VISNAV_REQUIRE_DATA") == "1":
+        pytest.fail(message + "; VISNAV_REQUIRE_DATA=1 makes this an error")
+    pytest.skip(message)
+
+
+@pytest.fixture
+def require_dataset():
+    """Call with a dataset folder name; returns its path or skips (fails under VISNAV_REQUIRE_DATA=1)."""
+    return _require
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)
