@@ -130,9 +130,7 @@ def segment_intersection(seg_a: ArrayLike, seg_b: ArrayLike) -> FloatArray | Non
     return None
 
 
-def ray_segment_intersection(
-    origin: ArrayLike, angles_rad: ArrayLike, segments: ArrayLike
-) -> FloatArray:
+def ray_segment_intersection(origin: ArrayLike, angles_rad: ArrayLike, segments: ArrayLike) -> FloatArray:
     """Distance along each ray from ``origin`` to the nearest segment; ``inf`` where none is hit.
 
     Parameters

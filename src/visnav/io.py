@@ -64,6 +64,7 @@ def save_json(path: str | Path, data: Any) -> Path:
 
 def save_npy(path: str | Path, array: np.ndarray) -> Path:
     """Write ``array`` in NumPy's ``.npy`` format atomically."""
+
     def write(tmp: Path) -> None:
         with open(tmp, "wb") as fh:
             np.save(fh, array)

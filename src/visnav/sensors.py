@@ -53,7 +53,7 @@ class OdometryLog:
     @classmethod
     def from_increments(
         cls, t_s: NDArray[np.float64], ds_m: NDArray[np.float64], dtheta_rad: NDArray[np.float64]
-    ) -> "OdometryLog":
+    ) -> OdometryLog:
         """Build from per-interval travelled distance and heading change (e.g. wheel encoders).
 
         ``ds_m[i]`` and ``dtheta_rad[i]`` happen between ``t_s[i]`` and ``t_s[i + 1]``; the last sample
@@ -103,7 +103,7 @@ class RangeBearingLog:
     def __len__(self) -> int:
         return int(self.t_s.shape[0])
 
-    def select(self, mask: NDArray[np.bool_]) -> "RangeBearingLog":
+    def select(self, mask: NDArray[np.bool_]) -> RangeBearingLog:
         return RangeBearingLog(self.t_s[mask], self.subject[mask], self.range_m[mask], self.bearing_rad[mask])
 
 

@@ -56,7 +56,7 @@ class Trajectory:
         """Length of the polyline through the positions."""
         return float(np.linalg.norm(np.diff(self.xy, axis=0), axis=1).sum()) if len(self) > 1 else 0.0
 
-    def interpolate(self, t_s: ArrayLike) -> "Trajectory":
+    def interpolate(self, t_s: ArrayLike) -> Trajectory:
         """Poses at ``t_s`` (inside the span) by linear interpolation of x, y and unwrapped theta."""
         t = np.asarray(t_s, dtype=float).reshape(-1)
         if t.size and (t.min() < self.t_s[0] or t.max() > self.t_s[-1]):
@@ -65,12 +65,15 @@ class Trajectory:
             )
         theta = np.unwrap(self.poses[:, 2])
         poses = np.column_stack(
-            [np.interp(t, self.t_s, self.poses[:, 0]), np.interp(t, self.t_s, self.poses[:, 1]),
-             np.interp(t, self.t_s, theta)]
+            [
+                np.interp(t, self.t_s, self.poses[:, 0]),
+                np.interp(t, self.t_s, self.poses[:, 1]),
+                np.interp(t, self.t_s, theta),
+            ]
         )
         return Trajectory(t, poses)
 
-    def slice_time(self, t_start_s: float, t_end_s: float) -> "Trajectory":
+    def slice_time(self, t_start_s: float, t_end_s: float) -> Trajectory:
         """The poses with ``t_start_s <= t <= t_end_s``."""
         keep = (self.t_s >= t_start_s) & (self.t_s <= t_end_s)
         return Trajectory(self.t_s[keep], self.poses[keep])

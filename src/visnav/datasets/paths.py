@@ -1,4 +1,4 @@
-"""Where datasets live: ``$VISNAV_DATA``, default ``../shared/datasets`` (relative to the working directory)."""
+"""Where datasets live: $VISNAV_DATA, default ../shared/datasets (relative to the working directory)."""
 
 from __future__ import annotations
 

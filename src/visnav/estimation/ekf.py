@@ -1,0 +1,354 @@
+"""An extended Kalman filter over a growing state: a robot block followed by landmark blocks.
+
+State ``x = [x_r (3), l_1 (k_1), l_2 (k_2), ...]`` with covariance ``P`` (n x n), as in Eq. 4 of the
+SLAM seed paper. The filter exploits the structure of SLAM:
+
+* **Prediction** changes only the robot: ``P_rr <- F_x P_rr F_x^T + F_u Q F_u^T`` and
+  ``P_rl <- F_x P_rl``, O(n) per step (Eq. 5-7).
+* **Update** with a model that sees the robot and one landmark has a Jacobian ``H`` whose only
+  non-zero columns are the robot's and that landmark's. ``P H^T`` is then a sum of two thin products
+  (O(n m)), and ``P <- P - (P H^T) S^-1 (P H^T)^T`` (Eq. 11-14) is a symmetric rank-m update done
+  in place by BLAS ``dsyr`` / ``dsyrk``: O(n^2) with no n x n temporary.
+
+Storage: ``P`` is kept as its lower triangle in a Fortran-ordered array (the layout BLAS's symmetric
+routines update in place); the strict upper triangle is filled only when :attr:`EKF.P` is read.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import blas
+from scipy.stats import chi2
+
+from visnav.errors import ConfigError
+from visnav.estimation.models import MeasurementModel, MotionModel
+
+FloatArray = NDArray[np.float64]
+ROBOT_DIM = 3
+_MIRROR_BLOCK = 256
+
+
+@dataclass(frozen=True)
+class UpdateResult:
+    """What one measurement update did.
+
+    Attributes
+    ----------
+    accepted : False when the Mahalanobis gate rejected the measurement (the state is unchanged).
+    nis : normalised innovation squared ``nu^T S^-1 nu``.
+    innovation : ``nu = z - h(x)``, shape (m,).
+    innovation_cov : ``S = H P H^T + R``, shape (m, m).
+    gate_threshold : chi-square threshold used, ``inf`` when no gate was asked for.
+    """
+
+    accepted: bool
+    nis: float
+    innovation: FloatArray
+    innovation_cov: FloatArray
+    gate_threshold: float
+
+    def __bool__(self) -> bool:
+        return self.accepted
+
+
+@lru_cache(maxsize=64)
+def chi2_gate(probability: float, dof: int) -> float:
+    """The NIS threshold that a correct measurement stays under with ``probability``."""
+    if not 0.0 < probability < 1.0:
+        raise ConfigError(f"gate probability ({probability}) must be in (0, 1)")
+    return float(chi2.ppf(probability, dof))
+
+
+class EKF:
+    """EKF-SLAM state with O(n) prediction and O(n^2) in-place updates.
+
+    Parameters
+    ----------
+    robot_mean : array of shape (3,), initial ``[x_m, y_m, theta_rad]`` in the world frame.
+    robot_cov : array of shape (3, 3), its covariance.
+    joseph : bool, default=False
+        Use the Joseph form ``(I - K H) P (I - K H)^T + K R K^T``, done as the equivalent in-place
+        rank-2m update ``P - K (PH^T)^T - (PH^T) K^T + K S K^T``. The standard form is exact when
+        K is optimal; Joseph guards against round-off with badly scaled problems.
+
+    Examples
+    --------
+    >>> from visnav.estimation import EKF, BearingModel
+    >>> ekf = EKF([0.0, 0.0, 0.0], np.diag([0.01, 0.01, 0.001]))
+    >>> ekf.add_landmark(7, mean=[2.0, 1.0], cov=np.eye(2))
+    >>> result = ekf.update([0.45], BearingModel(sigma_rad=0.02), landmark_id=7)
+    >>> bool(result)
+    True
+    """
+
+    def __init__(self, robot_mean: ArrayLike, robot_cov: ArrayLike, *, joseph: bool = False) -> None:
+        mean = np.asarray(robot_mean, dtype=float).reshape(-1)
+        cov = np.asarray(robot_cov, dtype=float)
+        if mean.shape != (ROBOT_DIM,) or cov.shape != (ROBOT_DIM, ROBOT_DIM):
+            raise ConfigError(
+                f"robot_mean must have shape (3,) and robot_cov (3, 3), got {mean.shape}, {cov.shape}"
+            )
+        _check_finite("robot_mean", mean)
+        _check_finite("robot_cov", cov)
+        self.joseph = joseph
+        self._x = mean.copy()
+        self._L = np.asfortranarray(0.5 * (cov + cov.T))  # lower triangle is authoritative
+        self._upper_valid = True
+        self._index: dict[int, tuple[int, int]] = {}  # landmark id -> (first row, dimension)
+
+    # ----------------------------------------------------------------- state access
+    @property
+    def n(self) -> int:
+        """Dimension of the full state."""
+        return int(self._x.shape[0])
+
+    @property
+    def x(self) -> FloatArray:
+        """The state mean, shape (n,) (a read-only view)."""
+        v = self._x.view()
+        v.flags.writeable = False
+        return v
+
+    @property
+    def P(self) -> FloatArray:
+        """The full symmetric covariance, shape (n, n) (a read-only view)."""
+        self._mirror()
+        v = self._L.view()
+        v.flags.writeable = False
+        return v
+
+    @property
+    def robot_mean(self) -> FloatArray:
+        return self._x[:ROBOT_DIM].copy()
+
+    @property
+    def robot_cov(self) -> FloatArray:
+        return self._block(0, ROBOT_DIM)
+
+    @property
+    def landmark_ids(self) -> list[int]:
+        return list(self._index)
+
+    def has_landmark(self, landmark_id: int) -> bool:
+        return landmark_id in self._index
+
+    def landmark_mean(self, landmark_id: int) -> FloatArray:
+        start, k = self._slot(landmark_id)
+        return self._x[start : start + k].copy()
+
+    def landmark_cov(self, landmark_id: int) -> FloatArray:
+        start, k = self._slot(landmark_id)
+        return self._block(start, k)
+
+    def robot_cross_cov(self) -> FloatArray:
+        """``P[0:3, :]``, shape (3, n): what a landmark initialiser needs for cross-covariances."""
+        return self._columns(0, ROBOT_DIM).T
+
+    # ----------------------------------------------------------------- structure changes
+    def add_landmark(
+        self, landmark_id: int, mean: ArrayLike, cov: ArrayLike, cross_cov: ArrayLike | None = None
+    ) -> None:
+        """Append a landmark block.
+
+        Parameters
+        ----------
+        mean : array of shape (k,)
+        cov : array of shape (k, k), its marginal covariance.
+        cross_cov : array of shape (k, n), covariance with the existing state; ``None`` means zero,
+            as Eq. 19 of the seed paper does (which makes the filter over-confident).
+        """
+        if landmark_id in self._index:
+            raise ConfigError(f"landmark {landmark_id} is already in the state")
+        m = np.asarray(mean, dtype=float).reshape(-1)
+        k = m.shape[0]
+        c = np.asarray(cov, dtype=float)
+        if c.shape != (k, k):
+            raise ConfigError(f"landmark cov must have shape ({k}, {k}), got {c.shape}")
+        _check_finite("landmark mean", m)
+        _check_finite("landmark cov", c)
+        n = self.n
+        new = np.zeros((n + k, n + k), order="F")
+        new[:n, :n] = self._L
+        new[n:, n:] = 0.5 * (c + c.T)
+        if cross_cov is not None:
+            x_cov = np.asarray(cross_cov, dtype=float)
+            if x_cov.shape != (k, n):
+                raise ConfigError(f"cross_cov must have shape ({k}, {n}), got {x_cov.shape}")
+            _check_finite("cross_cov", x_cov)
+            new[n:, :n] = x_cov
+            new[:n, n:] = x_cov.T
+        self._L = new
+        self._x = np.concatenate([self._x, m])
+        self._index[landmark_id] = (n, k)
+
+    def remove_landmark(self, landmark_id: int) -> None:
+        """Delete a landmark block (marginalising it out of the Gaussian)."""
+        start, k = self._slot(landmark_id)
+        keep = np.r_[0:start, start + k : self.n]
+        self._L = np.asfortranarray(self._L[np.ix_(keep, keep)])
+        self._x = self._x[keep]
+        del self._index[landmark_id]
+        self._index = {lid: (s - k if s > start else s, d) for lid, (s, d) in self._index.items()}
+
+    # ----------------------------------------------------------------- filtering
+    def predict(self, motion: MotionModel, u: ArrayLike, dt_s: float) -> None:
+        """Propagate the robot block through ``motion`` with control ``u`` over ``dt_s`` seconds."""
+        u_arr = np.asarray(u, dtype=float).reshape(-1)
+        _check_finite("control u", u_arr)
+        if not (dt_s >= 0) or not np.isfinite(dt_s):
+            raise ValueError(f"dt_s ({dt_s}) must be a finite number >= 0")
+        r = ROBOT_DIM
+        robot = self._x[:r]
+        F_x, F_u = motion.jacobians(robot, u_arr, dt_s)
+        Q = motion.control_cov(u_arr, dt_s)
+        self._x[:r] = motion.predict(robot, u_arr, dt_s)
+        P_rr = self._block(0, r)
+        self._L[:r, :r] = F_x @ P_rr @ F_x.T + F_u @ Q @ F_u.T
+        if self.n > r:
+            self._L[r:, :r] = self._L[r:, :r] @ F_x.T  # P_lr <- P_lr F_x^T
+        self._upper_valid = False
+
+    def update(
+        self,
+        z: ArrayLike,
+        model: MeasurementModel,
+        landmark_id: int | None = None,
+        *,
+        gate_probability: float | None = None,
+    ) -> UpdateResult:
+        """Fuse one measurement ``z`` of ``model`` about the robot and (optionally) one landmark.
+
+        Parameters
+        ----------
+        z : array of shape (m,)
+        model : a :class:`~visnav.estimation.models.MeasurementModel`
+        landmark_id : the observed landmark, or ``None`` for a robot-only model.
+        gate_probability : if given, reject the measurement when its NIS exceeds the chi-square
+            quantile of this probability with m degrees of freedom (Mahalanobis gating).
+        """
+        z_arr = np.asarray(z, dtype=float).reshape(-1)
+        if z_arr.shape != (model.dim,):
+            raise ValueError(f"measurement has shape {z_arr.shape}, model expects ({model.dim},)")
+        _check_finite("measurement z", z_arr)
+        r = ROBOT_DIM
+        robot = self._x[:r]
+        if model.landmark_dim:
+            if landmark_id is None:
+                raise ValueError("this model observes a landmark: pass landmark_id")
+            start, k = self._slot(landmark_id)
+            if k != model.landmark_dim:
+                raise ValueError(
+                    f"landmark {landmark_id} has dimension {k}, model expects {model.landmark_dim}"
+                )
+            landmark = self._x[start : start + k]
+        else:
+            start, k, landmark = 0, 0, None
+        H_r, H_l = model.jacobians(robot, landmark)
+        nu = model.residual(z_arr, model.predict(robot, landmark))
+
+        PHt = self._columns(0, r) @ H_r.T  # (n, m) = P H^T, H sparse
+        if k:
+            PHt += self._columns(start, start + k) @ H_l.T
+        S = H_r @ PHt[:r]
+        if k:
+            S += H_l @ PHt[start : start + k]
+        S = 0.5 * (S + S.T) + model.noise_cov()
+        if model.dim == 1:  # scalar fast path: no factorisations
+            s = float(S[0, 0])
+            if not s > 0:
+                raise np.linalg.LinAlgError(f"innovation variance {s} is not positive")
+            L_inv = np.array([[1.0 / np.sqrt(s)]])
+        else:
+            L_inv = np.linalg.inv(np.linalg.cholesky(S))  # S = L L^T; m is tiny
+        white = L_inv @ nu
+        nis = float(white @ white)
+        threshold = chi2_gate(gate_probability, model.dim) if gate_probability is not None else np.inf
+        if nis > threshold:
+            return UpdateResult(False, nis, nu, S, threshold)
+
+        W = PHt @ L_inv.T  # (n, m): P H^T L^-T, so that K = W L^-1 and K S K^T = W W^T
+        K = W @ L_inv
+        self._x += K @ nu
+        theta = math.remainder(self._x[2], 2.0 * math.pi)
+        self._x[2] = theta - 2.0 * math.pi if theta >= math.pi else theta
+        if self.joseph:
+            self._L = _syr2k(-1.0, K, PHt, self._L)
+            self._L = _syrk(1.0, W, self._L)
+        elif model.dim == 1:
+            self._L = _syr(-1.0, W[:, 0], self._L)
+        else:
+            self._L = _syrk(-1.0, W, self._L)
+        self._upper_valid = False
+        return UpdateResult(True, nis, nu, S, threshold)
+
+    # ----------------------------------------------------------------- internals
+    def _slot(self, landmark_id: int) -> tuple[int, int]:
+        try:
+            return self._index[landmark_id]
+        except KeyError:
+            raise KeyError(f"landmark {landmark_id} is not in the state") from None
+
+    def _block(self, start: int, k: int) -> FloatArray:
+        """Symmetric copy of the diagonal block ``P[start:start+k, start:start+k]``."""
+        b = self._L[start : start + k, start : start + k].copy()
+        _fill_upper(b)
+        return b
+
+    def _columns(self, c0: int, c1: int) -> FloatArray:
+        """``P[:, c0:c1]`` (n x w) assembled from the lower triangle: O(n w)."""
+        out = np.empty((self.n, c1 - c0))
+        out[c0:] = self._L[c0:, c0:c1]
+        out[:c0] = self._L[c0:c1, :c0].T
+        _fill_upper(out[c0:c1])
+        return out
+
+    def _mirror(self) -> None:
+        """Copy the lower triangle into the upper one, in blocks (no n x n temporary)."""
+        if self._upper_valid:
+            return
+        L, n = self._L, self.n
+        for j0 in range(0, n, _MIRROR_BLOCK):
+            j1 = min(j0 + _MIRROR_BLOCK, n)
+            L[j0:j1, j0:j1] = self._block(j0, j1 - j0)
+            L[j0:j1, j1:] = L[j1:, j0:j1].T
+        self._upper_valid = True
+
+
+def _fill_upper(block: FloatArray) -> None:
+    """Copy the strict lower triangle of a small square block onto its upper triangle, in place."""
+    k = block.shape[0]
+    if k <= 8:
+        for i in range(1, k):
+            block[:i, i] = block[i, :i]
+    else:
+        iu = np.triu_indices(k, 1)
+        block[iu] = block.T[iu]
+
+
+def _check_finite(name: str, a: FloatArray) -> None:
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} contains NaN or infinite values")
+
+
+def _in_place(result: FloatArray, target: FloatArray) -> FloatArray:
+    # f2py copies silently when the layout is wrong; the filter relies on in-place updates.
+    if result is not target and not np.shares_memory(result, target):
+        raise RuntimeError("BLAS update was not done in place (expected a Fortran-ordered float64 array)")
+    return target
+
+
+def _syr(alpha: float, x: FloatArray, L: FloatArray) -> FloatArray:
+    return _in_place(blas.dsyr(alpha, x, lower=1, a=L, overwrite_a=1), L)
+
+
+def _syrk(alpha: float, A: FloatArray, L: FloatArray) -> FloatArray:
+    return _in_place(blas.dsyrk(alpha, A, beta=1.0, c=L, lower=1, overwrite_c=1), L)
+
+
+def _syr2k(alpha: float, A: FloatArray, B: FloatArray, L: FloatArray) -> FloatArray:
+    return _in_place(blas.dsyr2k(alpha, A, B, beta=1.0, c=L, lower=1, overwrite_c=1), L)

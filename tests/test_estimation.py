@@ -1,0 +1,317 @@
+"""EKF, models, particles and consistency statistics against independent dense maths."""
+
+import numpy as np
+import pytest
+
+from visnav.errors import ConfigError
+from visnav.estimation import (
+    EKF,
+    BearingModel,
+    Noise,
+    ParticleSet,
+    RangeBearingModel,
+    UnicycleModel,
+    chi2_band,
+    consistency_test,
+    integrate_odometry,
+    nees,
+    systematic_resample,
+)
+from visnav.estimation.reference import dense_joseph_update, dense_update
+from visnav.geometry import wrap_angle
+from visnav.sensors import OdometryLog
+
+
+def _random_spd(rng, n, scale=1.0):
+    A = rng.normal(size=(n, n))
+    return scale * (A @ A.T / n + 0.1 * np.eye(n))
+
+
+def _random_ekf(rng, n_landmarks, *, joseph=False):
+    n = 3 + 2 * n_landmarks
+    P = _random_spd(rng, n, 0.2)
+    x = np.concatenate(
+        [rng.normal(size=2), [rng.uniform(-np.pi, np.pi)], rng.uniform(-8, 8, 2 * n_landmarks)]
+    )
+    ekf = EKF(x[:3], P[:3, :3], joseph=joseph)
+    for i in range(n_landmarks):
+        s = 3 + 2 * i
+        ekf.add_landmark(100 + i, x[s : s + 2], P[s : s + 2, s : s + 2], cross_cov=P[s : s + 2, :s])
+    return ekf, x, P
+
+
+def _dense_H(model, x, n, start):
+    H_r, H_l = model.jacobians(x[:3], x[start : start + 2])
+    H = np.zeros((model.dim, n))
+    H[:, :3] = H_r
+    H[:, start : start + 2] = H_l
+    return H
+
+
+@pytest.mark.parametrize("joseph", [False, True])
+@pytest.mark.parametrize(
+    "model", [BearingModel(sigma_rad=0.05), RangeBearingModel(sigma_range_m=0.1, sigma_bearing_rad=0.03)]
+)
+@pytest.mark.parametrize("seed", range(8))
+def test_update_equals_dense_textbook(seed, model, joseph):
+    rng = np.random.default_rng(seed)
+    n_lm = int(rng.integers(1, 15))
+    ekf, x, P = _random_ekf(rng, n_lm, joseph=joseph)
+    assert np.allclose(ekf.P, P, atol=1e-14)
+    lm = int(rng.integers(n_lm))
+    start = 3 + 2 * lm
+    z_true = model.predict(x[:3], x[start : start + 2])
+    z = z_true + rng.normal(scale=0.05, size=model.dim)
+    result = ekf.update(z, model, landmark_id=100 + lm)
+    H = _dense_H(model, x, P.shape[0], start)
+    reference = dense_joseph_update if joseph else dense_update
+    x_ref, P_ref = reference(x, P, model.residual(z, z_true), H, model.noise_cov())
+    x_ref[2] = wrap_angle(x_ref[2])
+    assert result.accepted
+    np.testing.assert_allclose(ekf.x, x_ref, atol=1e-9, rtol=0)
+    np.testing.assert_allclose(ekf.P, P_ref, atol=1e-9, rtol=0)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_predict_equals_dense_propagation(seed):
+    rng = np.random.default_rng(seed)
+    ekf, x, P = _random_ekf(rng, 4)
+    motion = UnicycleModel(sigma_v_mps=0.05, sigma_omega_radps=0.02, alpha_v=0.1)
+    u, dt = np.array([0.4, 0.3]), 0.1
+    F_x, F_u = motion.jacobians(x[:3], u, dt)
+    G = np.eye(P.shape[0])
+    G[:3, :3] = F_x
+    P_ref = G @ P @ G.T
+    P_ref[:3, :3] += F_u @ motion.control_cov(u, dt) @ F_u.T
+    ekf.predict(motion, u, dt)
+    np.testing.assert_allclose(ekf.robot_mean, motion.predict(x[:3], u, dt), atol=1e-12)
+    np.testing.assert_allclose(ekf.x[3:], x[3:], atol=0)
+    np.testing.assert_allclose(ekf.P, P_ref, atol=1e-12)
+
+
+def test_covariance_stays_symmetric_positive_definite_over_1e5_steps():
+    rng = np.random.default_rng(7)
+    ekf = EKF([0.0, 0.0, 0.0], np.diag([1e-4, 1e-4, 1e-5]))
+    bearing = BearingModel(sigma_rad=np.deg2rad(1.0))
+    range_bearing = RangeBearingModel(sigma_range_m=0.05, sigma_bearing_rad=0.01)
+    motion = UnicycleModel(sigma_v_mps=0.02, sigma_omega_radps=0.02)
+    lm_true = rng.uniform(-5, 5, size=(6, 2))
+    for i, p in enumerate(lm_true):
+        ekf.add_landmark(i, p + rng.normal(scale=0.3, size=2), 0.09 * np.eye(2))
+    for step in range(100_000):
+        if step % 2 == 0:
+            ekf.predict(motion, rng.normal([0.3, 0.0], [0.1, 0.5]), 0.05)
+        else:
+            lm = int(rng.integers(6))
+            model = bearing if step % 4 == 1 else range_bearing
+            z = model.predict(ekf.robot_mean, lm_true[lm]) + rng.normal(scale=0.01, size=model.dim)
+            ekf.update(z, model, landmark_id=lm, gate_probability=0.999999)
+        if step % 10_000 == 9_999:
+            P = np.array(ekf.P)
+            assert np.array_equal(P, P.T)
+            assert np.linalg.eigvalsh(P).min() > 0
+    np.linalg.cholesky(np.array(ekf.P))
+
+
+def test_gate_rejects_ten_sigma_outlier_and_keeps_state():
+    model = BearingModel(sigma_rad=0.01)
+
+    def make():
+        ekf = EKF([0.0, 0.0, 0.0], np.diag([0.01, 0.01, 0.001]))
+        ekf.add_landmark(1, [3.0, 0.0], 0.01 * np.eye(2))
+        return ekf
+
+    z_pred = model.predict(np.zeros(3), np.array([3.0, 0.0]))
+    s = np.sqrt(make().update(z_pred, model, 1).innovation_cov[0, 0])
+    ekf = make()
+    x0, P0 = ekf.x.copy(), np.array(ekf.P)
+    result = ekf.update(z_pred + 10 * s, model, 1, gate_probability=0.99)
+    assert not result and result.nis == pytest.approx(100.0, rel=1e-6)
+    np.testing.assert_array_equal(ekf.x, x0)
+    np.testing.assert_array_equal(ekf.P, P0)
+    assert make().update(z_pred + 2 * s, model, 1, gate_probability=0.99)
+
+
+def test_update_is_in_place():
+    rng = np.random.default_rng(3)
+    ekf, _, _ = _random_ekf(rng, 50)
+    buffer = ekf._L
+    ekf.update([0.1], BearingModel(sigma_rad=0.1), landmark_id=100)
+    ekf.update([1.0, 0.1], RangeBearingModel(sigma_range_m=0.1, sigma_bearing_rad=0.1), landmark_id=101)
+    assert ekf._L is buffer
+
+
+def test_add_and_remove_landmark_keep_other_blocks():
+    rng = np.random.default_rng(4)
+    ekf, x, P = _random_ekf(rng, 3)
+    ekf.remove_landmark(101)
+    keep = np.r_[0:5, 7:9]
+    np.testing.assert_allclose(ekf.P, P[np.ix_(keep, keep)])
+    np.testing.assert_allclose(ekf.x, x[keep])
+    np.testing.assert_allclose(ekf.landmark_mean(102), x[7:9])
+    assert ekf.landmark_ids == [100, 102]
+    with pytest.raises(KeyError, match="101"):
+        ekf.landmark_mean(101)
+    with pytest.raises(ConfigError, match="already"):
+        ekf.add_landmark(100, [0, 0], np.eye(2))
+
+
+def test_nan_measurement_rejected_with_message():
+    ekf = EKF([0.0, 0.0, 0.0], np.eye(3))
+    ekf.add_landmark(1, [1.0, 1.0], np.eye(2))
+    with pytest.raises(ValueError, match="NaN"):
+        ekf.update([np.nan], BearingModel(sigma_rad=0.1), landmark_id=1)
+    with pytest.raises(ValueError, match="NaN"):
+        ekf.predict(UnicycleModel(), [np.nan, 0.0], 0.1)
+
+
+def _numeric_jacobian(f, x0, eps=1e-6):
+    return np.column_stack([(f(x0 + eps * e) - f(x0 - eps * e)) / (2 * eps) for e in np.eye(x0.size)])
+
+
+@pytest.mark.parametrize(
+    "model", [BearingModel(sigma_rad=0.05), RangeBearingModel(sigma_range_m=0.1, sigma_bearing_rad=0.03)]
+)
+@pytest.mark.parametrize("seed", range(5))
+def test_measurement_jacobians_match_finite_differences(model, seed):
+    rng = np.random.default_rng(seed)
+    robot = np.array([*rng.normal(size=2), rng.uniform(-3, 3)])
+    lm = rng.uniform(-5, 5, 2) + 2.0
+    H_r, H_l = model.jacobians(robot, lm)
+    np.testing.assert_allclose(H_r, _numeric_jacobian(lambda r: model.predict(r, lm), robot), atol=1e-6)
+    np.testing.assert_allclose(H_l, _numeric_jacobian(lambda p: model.predict(robot, p), lm), atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "u", [(0.5, 0.8), (0.3, -1.2), (0.4, 0.0), (0.0, 0.5), (0.6, 1e-12), (0.6, 4e-3), (0.6, 6e-3)]
+)
+def test_unicycle_jacobians_match_finite_differences(u):
+    motion = UnicycleModel()
+    robot, u_arr, dt = np.array([1.0, -2.0, 0.7]), np.array(u), 0.2
+    F_x, F_u = motion.jacobians(robot, u_arr, dt)
+    np.testing.assert_allclose(
+        F_x, _numeric_jacobian(lambda r: motion.predict(r, u_arr, dt), robot), atol=1e-6
+    )
+    F_num = _numeric_jacobian(lambda c: motion.predict(robot, c, dt), u_arr)
+    np.testing.assert_allclose(F_u, F_num, atol=1e-6)
+
+
+def test_unicycle_straight_limit_is_continuous():
+    motion = UnicycleModel()
+    robot = np.array([0.0, 0.0, 0.4])
+    a = motion.predict(robot, np.array([0.5, 1e-7]), 0.1)
+    b = motion.predict(robot, np.array([0.5, 0.0]), 0.1)
+    np.testing.assert_allclose(a, b, atol=1e-8)
+    F_a = motion.jacobians(robot, np.array([0.5, 1e-6]), 0.1)[1]
+    F_b = motion.jacobians(robot, np.array([0.5, 0.0]), 0.1)[1]
+    np.testing.assert_allclose(F_a, F_b, atol=1e-6)
+
+
+def test_integrate_odometry_matches_sequential_model():
+    rng = np.random.default_rng(1)
+    t = np.cumsum(rng.uniform(0.01, 0.05, 300))
+    odo = OdometryLog(t, rng.uniform(0, 0.5, 300), rng.normal(0, 0.8, 300))
+    traj = integrate_odometry(odo, (1.0, 2.0, 0.5))
+    motion = UnicycleModel()
+    pose = np.array([1.0, 2.0, 0.5])
+    for i in range(299):
+        pose = motion.predict(pose, np.array([odo.v_mps[i], odo.omega_radps[i]]), t[i + 1] - t[i])
+    np.testing.assert_allclose(traj.poses[-1], pose, atol=1e-9)
+
+
+def test_noise_from_sigmas_and_validation():
+    n = Noise.from_sigmas(0.1, [0.2, 0.3])
+    np.testing.assert_allclose(n.cov, np.diag([0.01, 0.04, 0.09]))
+    np.testing.assert_allclose(n.sigmas, [0.1, 0.2, 0.3])
+    with pytest.raises(ConfigError, match="sigmas"):
+        Noise.from_sigmas(0.1, -1.0)
+    with pytest.raises(ConfigError, match="positive definite"):
+        Noise.from_covariance([[1.0, 2.0], [2.0, 1.0]])
+
+
+def test_model_config_errors_name_the_field():
+    with pytest.raises(ConfigError, match=r"sigma_rad \(-0.1\) must be"):
+        BearingModel(sigma_rad=-0.1)
+    with pytest.raises(ConfigError, match="robot_mean"):
+        EKF([0.0, 0.0], np.eye(3))
+
+
+def test_systematic_resample_counts_follow_weights():
+    rng = np.random.default_rng(0)
+    w = np.array([0.5, 0.25, 0.125, 0.125])
+    idx = systematic_resample(w, rng)
+    counts = np.bincount(idx, minlength=4)
+    # systematic resampling gives each particle floor(N w) or ceil(N w) copies
+    assert counts.sum() == 4 and counts[0] == 2 and counts[1] == 1
+    assert np.all(np.abs(counts - 4 * w) < 1)
+    big = rng.dirichlet(np.ones(100))
+    c = np.bincount(systematic_resample(big, rng), minlength=100)
+    assert np.all(np.abs(c - 100 * big) < 1)
+
+
+def test_particle_set_moments_and_ess():
+    rng = np.random.default_rng(2)
+    states = rng.normal([1.0, -2.0], [0.5, 2.0], size=(5000, 2))
+    ps = ParticleSet(states)
+    assert ps.effective_sample_size() == pytest.approx(5000)
+    np.testing.assert_allclose(ps.mean(), states.mean(axis=0))
+    np.testing.assert_allclose(ps.covariance(), np.cov(states.T, bias=True), atol=1e-12)
+    ps.reweight(np.where(np.arange(5000) == 3, 0.0, -1e6))
+    assert ps.effective_sample_size() == pytest.approx(1.0)
+    np.testing.assert_allclose(ps.mean(), states[3])
+    ps.resample(rng)
+    assert np.all(ps.states == states[3])
+    assert ps.effective_sample_size() == pytest.approx(5000)
+
+
+def test_particle_set_log_weights_do_not_underflow():
+    ps = ParticleSet(np.arange(4.0)[:, None], log_weights=[-2000.0, -2001.0, -5000.0, -2000.0])
+    w = ps.weights
+    assert np.isclose(w.sum(), 1.0) and w[0] == pytest.approx(w[3]) and w[0] > w[1] > 0
+    with pytest.raises(ValueError, match="collapsed"):
+        ps.reweight(np.full(4, -np.inf))
+
+
+def test_circular_mean():
+    ps = ParticleSet(np.array([[0.0, np.pi - 0.1], [0.0, -np.pi + 0.1]]), angular_dims=(1,))
+    assert abs(abs(ps.mean()[1]) - np.pi) < 1e-9
+
+
+def test_chi2_band_values():
+    lo, hi = chi2_band(dof=3, n_runs=1, probability=0.95)
+    assert lo == pytest.approx(0.2158, abs=1e-3) and hi == pytest.approx(9.3484, abs=1e-3)
+    lo50, hi50 = chi2_band(dof=3, n_runs=50)
+    assert lo50 > lo and hi50 < hi and lo50 < 3 < hi50
+
+
+def _run_localisation(seed, steps=120):
+    """EKF localisation with range-bearing to known landmarks; returns per-step robot NEES."""
+    rng = np.random.default_rng(seed)
+    motion = UnicycleModel(sigma_v_mps=0.02, sigma_omega_radps=0.02)
+    model = RangeBearingModel(sigma_range_m=0.05, sigma_bearing_rad=0.02)
+    landmarks = np.array([[4.0, 0.0], [0.0, 4.0], [-4.0, 0.0], [0.0, -4.0]])
+    P0 = np.diag([0.01, 0.01, 0.001])
+    truth = np.array([2.0, 0.0, np.pi / 2])
+    ekf = EKF(truth + rng.multivariate_normal(np.zeros(3), P0), P0)
+    for i, p in enumerate(landmarks):
+        ekf.add_landmark(i, p, 1e-12 * np.eye(2))
+    out = []
+    u_cmd, dt = np.array([0.3, 0.15]), 0.1
+    for _ in range(steps):
+        u_true = u_cmd + rng.normal(0, [0.02, 0.02])
+        truth = motion.predict(truth, u_true, dt)
+        ekf.predict(motion, u_cmd, dt)
+        lm = int(rng.integers(4))
+        z = model.predict(truth, landmarks[lm]) + rng.normal(0, [0.05, 0.02])
+        ekf.update(z, model, landmark_id=lm)
+        e = ekf.robot_mean - truth
+        e[2] = wrap_angle(e[2])
+        out.append(float(nees(e, ekf.robot_cov)))
+    return out
+
+
+def test_nees_monte_carlo_consistency():
+    values = np.array([_run_localisation(seed) for seed in range(40)])
+    result = consistency_test(values, dof=3)
+    assert result.consistent, (result.fraction_inside, result.band, result.mean.mean())
+    assert result.band[0] < result.mean.mean() < result.band[1]
