@@ -6,7 +6,8 @@
              any exact covariance update must make.
 
 Run: ``make bench`` or ``python benchmarks/ekf_update.py [--sizes 12 100 1000]``.
-All three are timed in the same process, one size after another; we print medians.
+All three are timed in the same process; (a) and (c) alternate call by call so that both see the
+same cache and memory-bandwidth state. We print medians.
 """
 
 from __future__ import annotations
@@ -33,6 +34,24 @@ def _median_time_s(fn, min_total_s: float = 0.3, max_reps: int = 20000) -> float
     return float(np.median(times))
 
 
+def _interleaved_medians_s(fn_a, fn_b, min_total_s: float = 0.6) -> tuple[float, float]:
+    """Median times of ``fn_a`` and ``fn_b`` run alternately, so both see the same machine state."""
+    fn_a(), fn_b()
+    ta, tb = [], []
+    start = time.perf_counter()
+    while time.perf_counter() - start < min_total_s or len(ta) < 5:
+        t0 = time.perf_counter()
+        fn_a()
+        t1 = time.perf_counter()
+        fn_b()
+        t2 = time.perf_counter()
+        ta.append(t1 - t0)
+        tb.append(t2 - t1)
+        if len(ta) >= 20000:
+            break
+    return float(np.median(ta)), float(np.median(tb))
+
+
 def _problem(n_landmarks: int, rng: np.random.Generator):
     n = 3 + 2 * n_landmarks
     A = rng.normal(size=(n, n))
@@ -56,7 +75,12 @@ def bench(n_landmarks: int, rng: np.random.Generator) -> dict[str, float]:
     lm = n_landmarks // 2
     z = model.predict(x[:3], x[3 + 2 * lm : 5 + 2 * lm]) + 0.001
 
-    ours = _median_time_s(lambda: ekf.update(z, model, landmark_id=lm))
+    P_f = np.asfortranarray(P)
+    v = rng.normal(size=x.size) * 1e-6
+    ours, floor = _interleaved_medians_s(
+        lambda: ekf.update(z, model, landmark_id=lm),
+        lambda: blas.dsyr(-1.0, v, lower=1, a=P_f, overwrite_a=1),
+    )
 
     H = np.zeros((1, x.size))
     s = 3 + 2 * lm
@@ -64,10 +88,6 @@ def bench(n_landmarks: int, rng: np.random.Generator) -> dict[str, float]:
     R = model.noise_cov()
     nu = model.residual(z, model.predict(x[:3], x[s : s + 2]))
     dense = _median_time_s(lambda: dense_update(x, P, nu, H, R), min_total_s=1.0 if x.size > 1000 else 0.3)
-
-    P_f = np.asfortranarray(P)
-    v = rng.normal(size=x.size) * 1e-6
-    floor = _median_time_s(lambda: blas.dsyr(-1.0, v, lower=1, a=P_f, overwrite_a=1))
     return {"ours_ms": ours * 1e3, "dense_ms": dense * 1e3, "floor_ms": floor * 1e3}
 
 

@@ -1,3 +1,194 @@
-"""placeholder, replaced below"""
-def main() -> None:
-    pass
+"""The ``visnav`` command line: thin wrappers that parse, call a pipeline, and save a run folder.
+
+User mistakes (:class:`visnav.errors.VisnavError`) print one line on stderr and exit with code 2.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+app = typer.Typer(
+    name="visnav",
+    help="Vision-based mobile-robot navigation: SLAM, localisation, teaching, attention.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+SeedOption = Annotated[int, typer.Option("--seed", help="Seed of every random draw (numpy Generator).")]
+OutOption = Annotated[
+    Path | None, typer.Option("--out", help="Run folder to write (default: runs/<command>).", file_okay=False)
+]
+
+
+@contextmanager
+def _stages(total: int) -> Iterator:
+    """A rich progress bar on stderr advanced by a stage callback."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    console = Console(stderr=True)
+    with Progress(
+        TextColumn("[bold]{task.description:<34}"),
+        BarColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        transient=not console.is_terminal,
+    ) as progress:
+        task = progress.add_task("starting", total=total)
+        started = [False]
+
+        def on_stage(name: str) -> None:
+            if started[0]:
+                progress.advance(task)
+            started[0] = True
+            progress.update(task, description=name)
+
+        yield on_stage
+        progress.update(task, completed=total, description="done")
+
+
+def _print_summary(folder: Path, lines: dict[str, object]) -> None:
+    from rich.console import Console
+
+    console = Console()
+    for key, value in lines.items():
+        console.print(f"{key:<32} {value:.4g}" if isinstance(value, float) else f"{key:<32} {value}")
+    console.print(f"run folder: {folder}")
+
+
+@app.command()
+def version() -> None:
+    """Print the visnav version."""
+    from visnav import __version__
+
+    typer.echo(__version__)
+
+
+@app.command()
+def demo(
+    seed: SeedOption = 0,
+    out: OutOption = None,
+    laps: Annotated[int, typer.Option(min=1, help="Laps of the living room.")] = 3,
+) -> None:
+    """Run the built-in living-room scenario and write trajectories, metrics, plots and a report."""
+    from visnav.io import run_folder
+    from visnav.pipelines.demo import run_demo
+
+    folder = run_folder(out, "demo")
+    with _stages(total=5) as on_stage:
+        metrics = run_demo(folder, seed=seed, laps=laps, on_stage=on_stage)
+    odo = metrics["odometry"]
+    _print_summary(
+        folder,
+        {
+            "path length [m]": odo["path_length_m"],
+            "odometry ATE RMSE [m]": odo["ate_rmse_m"],
+            "odometry final heading error [deg]": odo["final_heading_error_deg"],
+        },
+    )
+
+
+@app.command()
+def odometry(
+    dataset: Annotated[str, typer.Option(help="Recorded dataset: 'mrclam'.")] = "mrclam",
+    robot: Annotated[int, typer.Option(min=1, help="Robot number in the sequence.")] = 1,
+    sequence: Annotated[
+        Path | None, typer.Option(help="Sequence folder (default: $VISNAV_DATA/MRCLAM_Dataset6).")
+    ] = None,
+    seed: SeedOption = 0,
+    out: OutOption = None,
+) -> None:
+    """Dead-reckon a recorded sequence's odometry and evaluate it against its ground truth."""
+    from visnav.errors import ConfigError
+    from visnav.eval import Report
+    from visnav.io import run_folder, save_json
+    from visnav.pipelines.odometry import run_dead_reckoning
+
+    if dataset != "mrclam":
+        raise ConfigError(f"--dataset ({dataset!r}) must be one of: mrclam")
+    from visnav.datasets import dataset_dir, load_mrclam
+
+    folder_in = sequence if sequence is not None else dataset_dir("MRCLAM_Dataset6")
+    seq = load_mrclam(folder_in, robot)
+    if seq.ground_truth is None:
+        raise ConfigError(f"{folder_in} has no Robot{robot}_Groundtruth.dat: nothing to evaluate against")
+    folder = run_folder(out, f"odometry-mrclam-robot{robot}")
+    report = Report(f"visnav odometry: MRCLAM {Path(folder_in).name}, robot {robot}")
+    with _stages(total=3) as on_stage:
+        result = run_dead_reckoning(
+            folder,
+            seq.ground_truth,
+            seq.odometry,
+            report,
+            title="Odometry dead reckoning",
+            objects_xy=seq.landmark_xy,
+            on_stage=on_stage,
+        )
+    save_json(
+        folder / "metrics.json",
+        {"sequence": str(folder_in), "robot": robot, "seed": seed, "odometry": result.metrics},
+    )
+    report.write(folder / "report.html")
+    _print_summary(
+        folder,
+        {
+            "odometry ATE RMSE [m]": result.metrics["ate_rmse_m"],
+            "path length [m]": result.metrics["path_length_m"],
+        },
+    )
+
+
+@app.command()
+def evaluate(
+    reference: Annotated[Path, typer.Argument(help="Ground-truth trajectory, TUM format.")],
+    estimate: Annotated[Path, typer.Argument(help="Estimated trajectory, TUM format.")],
+    max_diff_s: Annotated[float, typer.Option(min=0.0, help="Time-stamp association tolerance [s].")] = 0.01,
+    seed: SeedOption = 0,
+    out: OutOption = None,
+) -> None:
+    """ATE and RPE of an estimated trajectory against a reference (evo's definitions)."""
+    from visnav.eval import read_tum, trajectory_metrics
+    from visnav.io import run_folder, save_json
+
+    ref, est = read_tum(reference), read_tum(estimate)
+    metrics = trajectory_metrics(ref, est, max_diff_s=max_diff_s)
+    folder = run_folder(out, "evaluate")
+    save_json(folder / "metrics.json", {"reference": str(reference), "estimate": str(estimate), **metrics})
+    _print_summary(folder, metrics)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point: run the app, turning user mistakes into one line on stderr and exit code 2."""
+    from visnav.errors import VisnavError
+
+    click_error = _base_class(typer.BadParameter, "ClickException")
+    try:
+        result = app(args=argv, standalone_mode=False, prog_name="visnav")
+    except VisnavError as exc:
+        print(f"visnav: error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    except click_error as exc:
+        if type(exc).__name__ == "NoArgsIsHelpError":  # bare `visnav`: help was wanted
+            app(args=["--help"], standalone_mode=True, prog_name="visnav")
+        print(f"visnav: error: {exc.format_message()}", file=sys.stderr)  # type: ignore[attr-defined]
+        sys.exit(2)
+    except (KeyboardInterrupt, typer.Abort):
+        print("visnav: interrupted", file=sys.stderr)
+        sys.exit(130)
+    sys.exit(result if isinstance(result, int) else 0)
+
+
+def _base_class(cls: type, name: str) -> type[BaseException]:
+    """typer vendors click; find its ClickException through the public BadParameter's ancestry."""
+    return next(c for c in cls.__mro__ if c.__name__ == name)
+
+
+if __name__ == "__main__":
+    main()

@@ -24,6 +24,7 @@ from visnav.eval.plots import (
     save_figure,
 )
 from visnav.eval.report import Report, Section
+from visnav.eval.summary import trajectory_metrics
 from visnav.eval.tum import read_tum, write_tum
 
 __all__ = [
@@ -45,5 +46,6 @@ __all__ = [
     "rpe",
     "rpe_pairs",
     "save_figure",
+    "trajectory_metrics",
     "write_tum",
 ]

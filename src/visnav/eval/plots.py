@@ -178,7 +178,9 @@ def plot_trajectories(
         raise ValueError("landmark_covariances given without landmarks")
     for label, pts in (points or {}).items():
         p = np.asarray(pts, dtype=float).reshape(-1, 2)
-        ax.scatter(p[:, 0], p[:, 1], s=12, label=label, zorder=3)
+        size = 12.0 if len(p) < 500 else 1.0  # dense clouds (scan points) need small markers
+        ax.scatter(p[:, 0], p[:, 1], s=size, label=label, zorder=3, linewidths=0,
+                   alpha=1.0 if len(p) < 500 else 0.5)
     ax.set_aspect("equal", adjustable="datalim")
     ax.autoscale_view()
     ax.grid(True, alpha=0.4)

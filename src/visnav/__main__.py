@@ -1,0 +1,3 @@
+from visnav.cli import main
+
+main()

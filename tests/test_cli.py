@@ -1,0 +1,116 @@
+"""The command line as a user meets it: real subprocesses, exit codes, one-line errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from visnav.eval import read_tum
+
+
+def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "visnav", *args], capture_output=True, text=True, cwd=cwd, timeout=300
+    )
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess[str]]:
+    out = tmp_path_factory.mktemp("demo")
+    return out, run_cli("demo", "--out", str(out), "--seed", "3")
+
+
+def test_demo_writes_run_folder(demo_run):
+    out, proc = demo_run
+    assert proc.returncode == 0, proc.stderr
+    for name in ("trajectory_gt.tum", "trajectory_odom.tum", "metrics.json", "trajectory.png", "report.html"):
+        assert (out / name).stat().st_size > 0, name
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["scenario"]["seed"] == 3 and metrics["scenario"]["laps_completed"] == 3
+    gt, odo = read_tum(out / "trajectory_gt.tum"), read_tum(out / "trajectory_odom.tum")
+    assert len(gt) == len(odo) == metrics["odometry"]["n_poses"]
+    # Fig. 6 of the SLAM paper: the odometry-only map turns by about 80 degrees over 3 laps.
+    assert 60 < abs(metrics["odometry"]["final_heading_error_deg"]) < 100
+    assert metrics["odometry"]["ate_rmse_m"] > metrics["odometry"]["rpe_trans_rmse_m"]
+    html = (out / "report.html").read_text()
+    assert "trajectory.png" in html and "Odometry dead reckoning" in html
+    assert (out / "trajectory.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_demo_is_deterministic(demo_run, tmp_path):
+    out, _ = demo_run
+    proc = run_cli("demo", "--out", str(tmp_path), "--seed", "3")
+    assert proc.returncode == 0, proc.stderr
+    a = read_tum(out / "trajectory_odom.tum")
+    b = read_tum(tmp_path / "trajectory_odom.tum")
+    np.testing.assert_array_equal(a.poses, b.poses)
+
+
+def test_version_and_help():
+    proc = run_cli("version")
+    assert proc.returncode == 0 and proc.stdout.strip()
+    for command in ("demo", "odometry", "evaluate"):
+        help_proc = run_cli(command, "--help")
+        assert help_proc.returncode == 0
+        assert "--seed" in help_proc.stdout and "--out" in help_proc.stdout
+
+
+def _assert_one_line_error(proc, *fragments: str) -> None:
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+
+
+def test_missing_input_file_is_one_line(tmp_path):
+    proc = run_cli(
+        "evaluate", str(tmp_path / "nope.tum"), str(tmp_path / "nope2.tum"), "--out", str(tmp_path)
+    )
+    _assert_one_line_error(proc, "nope.tum")
+
+
+def test_malformed_input_file_names_line(tmp_path):
+    bad = tmp_path / "bad.tum"
+    bad.write_text("# header\n0 0 0 0 0 0 0 1\n1 1 oops 0 0 0 0 1\n")
+    proc = run_cli("evaluate", str(bad), str(bad), "--out", str(tmp_path))
+    _assert_one_line_error(proc, "bad.tum:3")
+
+
+@pytest.mark.parametrize(
+    "args, fragment",
+    [(("demo", "--laps", "0"), "--laps"), (("demo", "--seed", "x"), "--seed"), (("fly",), "fly")],
+)
+def test_bad_values_are_one_line(args, fragment):
+    _assert_one_line_error(run_cli(*args), fragment)
+
+
+def test_missing_sequence_folder_is_one_line(tmp_path):
+    proc = run_cli("odometry", "--sequence", str(tmp_path / "none"), "--out", str(tmp_path))
+    _assert_one_line_error(proc, "none")
+
+
+def test_evaluate_round_trip(demo_run, tmp_path):
+    out, _ = demo_run
+    proc = run_cli(
+        "evaluate", str(out / "trajectory_gt.tum"), str(out / "trajectory_odom.tum"), "--out", str(tmp_path)
+    )
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    demo = json.loads((out / "metrics.json").read_text())["odometry"]
+    assert metrics["ate_rmse_m"] == pytest.approx(demo["ate_rmse_m"], rel=1e-9)
+
+
+def test_odometry_on_mrclam(require_dataset, tmp_path):
+    folder = require_dataset("MRCLAM_Dataset6")
+    proc = run_cli("odometry", "--sequence", str(folder), "--robot", "2", "--out", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads((tmp_path / "metrics.json").read_text())["odometry"]
+    assert metrics["duration_s"] > 800 and 0.1 < metrics["ate_rmse_m"] < 50
+    assert (tmp_path / "trajectory_odom.tum").exists()
