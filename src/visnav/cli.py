@@ -6,7 +6,7 @@ User mistakes (:class:`visnav.errors.VisnavError`) print one line on stderr and 
 from __future__ import annotations
 
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated
@@ -54,13 +54,15 @@ def _stages(total: int) -> Iterator:
         progress.update(task, completed=total, description="done")
 
 
-def _print_summary(folder: Path, lines: dict[str, object]) -> None:
+def _print_summary(folder: Path, lines: Mapping[str, object]) -> None:
     from rich.console import Console
 
     console = Console()
     for key, value in lines.items():
-        console.print(f"{key:<32} {value:.4g}" if isinstance(value, float) else f"{key:<32} {value}")
-    console.print(f"run folder: {folder}")
+        console.print(
+            f"{key:<36} {value:.4g}" if isinstance(value, float) else f"{key:<36} {value}", markup=False
+        )
+    console.print(f"run folder: {folder}", markup=False)
 
 
 @app.command()

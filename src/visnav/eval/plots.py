@@ -155,7 +155,7 @@ def plot_trajectories(
     if segments is not None:
         seg = np.asarray(segments, dtype=float).reshape(-1, 4)
         if seg.size:
-            ax.add_collection(LineCollection(seg.reshape(-1, 2, 2), colors="0.25", linewidths=1.5,
+            ax.add_collection(LineCollection(list(seg.reshape(-1, 2, 2)), colors="0.25", linewidths=1.5,
                                              label="walls"))
     for label, traj in trajectories.items():
         (line,) = ax.plot(traj.xy[:, 0], traj.xy[:, 1], linewidth=1.3, label=label)
@@ -172,7 +172,7 @@ def plot_trajectories(
             if cov.shape[0] != lm.shape[0]:
                 raise ValueError(f"{lm.shape[0]} landmarks but {cov.shape[0]} covariances")
             ell = covariance_ellipses(lm, cov, probability=probability)
-            ax.add_collection(LineCollection(ell, colors="tab:red", linewidths=0.8, alpha=0.7,
+            ax.add_collection(LineCollection(list(ell), colors="tab:red", linewidths=0.8, alpha=0.7,
                                              label=f"{probability:.0%} ellipses"))
     elif landmark_covariances is not None:
         raise ValueError("landmark_covariances given without landmarks")

@@ -86,7 +86,7 @@ class RangeScanner:
         """Beam directions in the sensor frame, shape (B,), increasing [rad]."""
         if self.fov_rad >= _TWO_PI - 1e-9:
             n = max(int(round(_TWO_PI / self.angular_resolution_rad)), 1)
-            return -np.pi + np.arange(n) * (_TWO_PI / n)
+            return np.asarray(-np.pi + np.arange(n) * (_TWO_PI / n), dtype=np.float64)
         n = int(round(self.fov_rad / self.angular_resolution_rad)) + 1
         return np.linspace(-0.5 * self.fov_rad, 0.5 * self.fov_rad, n)
 

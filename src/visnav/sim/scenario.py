@@ -138,7 +138,7 @@ def simulate(
 
     if n == 0:
         raise ConfigError("the simulation made no step (is the start already the last waypoint?)")
-    t_s = np.arange(n + 1) * dt
+    t_s = np.arange(n + 1, dtype=np.float64) * dt
     wheel = wheel[:n]
     odometry = encoder_odometry(t_s, wheel[:, 0] * dt, wheel[:, 1] * dt, robot, errors)
     idx = np.arange(0, n + 1, config.scan_every_n_steps)

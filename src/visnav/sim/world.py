@@ -8,6 +8,7 @@ the poster, col 0 its left edge as seen by a viewer standing in front of it.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -158,7 +159,7 @@ class World:
             raise ConfigError(f"visual object ids must be unique, got {ids}")
 
     @classmethod
-    def box(cls, width_m: float, depth_m: float, **kwargs: object) -> World:
+    def box(cls, width_m: float, depth_m: float, **kwargs: Any) -> World:
         """An empty rectangular room ``[0, width_m] x [0, depth_m]`` with its four walls."""
         check_positive("width_m", width_m)
         check_positive("depth_m", depth_m)
