@@ -21,6 +21,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/ekf_update.py
+	$(BIN)/python benchmarks/load_mrclam.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks

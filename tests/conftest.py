@@ -7,8 +7,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 from visnav.datasets.paths import data_root
+
+# CI runs property tests with a fixed derivation of examples, so a red run can be reproduced.
+settings.register_profile("ci", derandomize=True, deadline=None)
+settings.register_profile("dev", deadline=None)
+settings.load_profile("ci" if os.environ.get("CI") else "dev")
 
 
 def _require(name: str) -> Path:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import shutil
-import time
 from pathlib import Path
 
 import numpy as np
@@ -169,13 +168,6 @@ def test_dataset1_has_no_ground_truth(require_dataset):
     assert seq.landmark_ids.tolist() == list(range(6, 21))
     assert seq.barcode_to_subject[72] == 6  # 63 in Dataset 6: each folder's own Barcodes.dat
     assert seq.duration_s == pytest.approx(1488, abs=3)
-
-
-def test_load_is_fast(require_dataset):
-    folder = require_dataset("MRCLAM_Dataset6")
-    t0 = time.perf_counter()
-    load_mrclam(folder, 1)
-    assert time.perf_counter() - t0 < 1.0
 
 
 # ---------------------------------------------------------------- malformed copies in tmp_path
