@@ -10,12 +10,12 @@ import numpy as np
 from visnav import __version__
 from visnav.eval import Report
 from visnav.io import save_json
-from visnav.pipelines.odometry import StageCallback, _no_stage, run_dead_reckoning
+from visnav.pipelines.odometry import StageCallback, ignore_stage, run_dead_reckoning
 from visnav.sim import run_living_room
 
 
 def run_demo(
-    folder: Path, *, seed: int = 0, laps: int = 3, on_stage: StageCallback = _no_stage
+    folder: Path, *, seed: int = 0, laps: int = 3, on_stage: StageCallback = ignore_stage
 ) -> dict[str, Any]:
     """Simulate ``laps`` laps of the living room, dead-reckon the odometry, write the run folder.
 

@@ -20,7 +20,7 @@ from visnav.trajectory import Trajectory
 StageCallback = Callable[[str], None]
 
 
-def _no_stage(_: str) -> None:
+def ignore_stage(_: str) -> None:
     return None
 
 
@@ -44,7 +44,7 @@ def run_dead_reckoning(
     objects_xy: NDArray[np.float64] | None = None,
     scans: ScanLog | None = None,
     scan_max_range_m: float = 3.0,
-    on_stage: StageCallback = _no_stage,
+    on_stage: StageCallback = ignore_stage,
 ) -> DeadReckoningResult:
     """Integrate ``odometry`` from the given start pose, compare with ``ground_truth``, write files.
 
