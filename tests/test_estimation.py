@@ -219,6 +219,17 @@ def test_integrate_odometry_matches_sequential_model():
     np.testing.assert_allclose(traj.poses[-1], pose, atol=1e-9)
 
 
+def test_integrate_odometry_constant_twist_is_a_circle():
+    t = np.array([0.0, 0.3, 0.35, 1.2, 2.0, 2.01, 3.7])  # irregular steps
+    v, w, start = 0.4, 0.9, np.array([1.0, -1.0, 0.3])
+    traj = integrate_odometry(OdometryLog(t, np.full(7, v), np.full(7, w)), start)
+    centre = start[:2] + v / w * np.array([-np.sin(start[2]), np.cos(start[2])])
+    heading = start[2] + w * t
+    expected = centre + v / w * np.column_stack([np.sin(heading), -np.cos(heading)])
+    np.testing.assert_allclose(traj.xy, expected, atol=1e-12)
+    np.testing.assert_allclose(traj.poses[:, 2], wrap_angle(heading), atol=1e-12)
+
+
 def test_noise_from_sigmas_and_validation():
     n = Noise.from_sigmas(0.1, [0.2, 0.3])
     np.testing.assert_allclose(n.cov, np.diag([0.01, 0.04, 0.09]))

@@ -27,6 +27,8 @@ __all__ = [
     "relative",
     "transform_points",
     "rotation_matrix",
+    "arc_displacement",
+    "arc_step",
     "point_segment_distance",
     "segment_intersection",
     "ray_segment_intersection",
@@ -92,6 +94,35 @@ def transform_points(T_a_b: ArrayLike, points_b: ArrayLike) -> FloatArray:
     if p.shape[-1] != 2:
         raise ValueError(f"points have 2 components (x, y), got shape {p.shape}")
     return p @ rotation_matrix(float(ab[2])).T + ab[:2]
+
+
+def arc_displacement(ds_m: ArrayLike, dtheta_rad: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Exact body-frame displacement ``(dx_m, dy_m)`` of an arc of length ``ds_m`` turning ``dtheta_rad``.
+
+    Broadcasts ``ds_m`` against ``dtheta_rad``; both outputs have the broadcast shape. The frame is the
+    robot frame at the start of the arc.
+    """
+    ds = np.asarray(ds_m, dtype=float)
+    dth = np.asarray(dtheta_rad, dtype=float)
+    # sin(a)/a = sinc(a/pi);  (1 - cos a)/a = (a/2) * (sin(a/2)/(a/2))^2 = (a/2) * sinc(a/(2 pi))^2
+    dx = ds * np.sinc(dth / np.pi)
+    dy = ds * 0.5 * dth * np.sinc(dth / (2.0 * np.pi)) ** 2
+    return dx, dy
+
+
+def arc_step(T_world_robot: ArrayLike, ds_m: ArrayLike, dtheta_rad: ArrayLike) -> FloatArray:
+    """Advance pose(s) ``(..., 3)`` along exact arcs of length ``ds_m`` and heading change ``dtheta_rad``.
+
+    Returns the new ``T_world_robot`` with theta wrapped to ``[-pi, pi)``; broadcasts over leading
+    dimensions (a pose stack with per-pose increments, or one pose with many increments).
+    """
+    p = np.asarray(T_world_robot, dtype=float)
+    dx, dy = arc_displacement(ds_m, dtheta_rad)
+    c, s = np.cos(p[..., 2]), np.sin(p[..., 2])
+    x = p[..., 0] + c * dx - s * dy
+    y = p[..., 1] + s * dx + c * dy
+    th = wrap_angle(p[..., 2] + np.asarray(dtheta_rad, dtype=float))
+    return np.stack(np.broadcast_arrays(x, y, th), axis=-1)
 
 
 def point_segment_distance(points: ArrayLike, segments: ArrayLike) -> FloatArray:

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from visnav.errors import ConfigError, check_non_negative, check_positive
-from visnav.geometry import wrap_angle
+from visnav.geometry import arc_step, wrap_angle
 
 FloatArray = NDArray[np.float64]
 
@@ -94,11 +94,7 @@ class BearingModel:
         return np.array([wrap_angle(np.arctan2(lm[1] - robot[1], lm[0] - robot[0]) - robot[2])])
 
     def jacobians(self, robot: FloatArray, landmark: FloatArray | None) -> tuple[FloatArray, FloatArray]:
-        lm = _require_landmark(landmark, 2)
-        dx, dy = lm[0] - robot[0], lm[1] - robot[1]
-        q = dx * dx + dy * dy
-        if q < 1e-18:
-            raise ValueError("bearing undefined: landmark coincides with the robot position")
+        dx, dy, q = _offset(robot, landmark, "bearing")
         return np.array([[dy / q, -dx / q, -1.0]]), np.array([[-dy / q, dx / q]])
 
     def residual(self, z: FloatArray, z_pred: FloatArray) -> FloatArray:
@@ -127,11 +123,7 @@ class RangeBearingModel:
         return np.array([np.hypot(dx, dy), wrap_angle(np.arctan2(dy, dx) - robot[2])])
 
     def jacobians(self, robot: FloatArray, landmark: FloatArray | None) -> tuple[FloatArray, FloatArray]:
-        lm = _require_landmark(landmark, 2)
-        dx, dy = lm[0] - robot[0], lm[1] - robot[1]
-        q = dx * dx + dy * dy
-        if q < 1e-18:
-            raise ValueError("range-bearing undefined: landmark coincides with the robot position")
+        dx, dy, q = _offset(robot, landmark, "range-bearing")
         r = np.sqrt(q)
         H_l = np.array([[dx / r, dy / r], [-dy / q, dx / q]])
         H_r = np.hstack([-H_l, np.array([[0.0], [-1.0]])])
@@ -146,33 +138,23 @@ class RangeBearingModel:
         return np.diag([self.sigma_range_m**2, self.sigma_bearing_rad**2])
 
 
+def _offset(robot: FloatArray, landmark: FloatArray | None, what: str) -> tuple[float, float, float]:
+    """``(dx, dy, dx^2 + dy^2)`` from the robot position to a point landmark (Eq. 15-17's terms)."""
+    lm = _require_landmark(landmark, 2)
+    dx, dy = float(lm[0] - robot[0]), float(lm[1] - robot[1])
+    q = dx * dx + dy * dy
+    if q < 1e-18:
+        raise ValueError(f"{what} undefined: landmark coincides with the robot position")
+    return dx, dy, q
+
+
 def _require_landmark(landmark: FloatArray | None, k: int) -> FloatArray:
     if landmark is None or np.shape(landmark) != (k,):
         raise ValueError(f"this model observes a landmark of dimension {k}, got {landmark!r}")
     return landmark
 
 
-_SERIES_LIMIT = 1e-3  # |omega * dt| below which the arc is evaluated by its Taylor series
-
-
-def arc_increment(theta_rad, v_mps, omega_radps, dt_s):
-    """World-frame displacement ``(dx, dy)`` of a constant-(v, omega) arc starting at heading theta.
-
-    ``dx = v/w (sin(th + w dt) - sin th)``, ``dy = -v/w (cos(th + w dt) - cos th)``; for
-    ``|w dt| <= 1e-3`` the third-order Taylor series in ``w`` (error below 1e-13 of the step).
-    Works element-wise on arrays.
-    """
-    th, v, w = np.asarray(theta_rad, float), np.asarray(v_mps, float), np.asarray(omega_radps, float)
-    dt = np.asarray(dt_s, float)
-    turn = w * dt
-    arc = np.abs(turn) > _SERIES_LIMIT
-    safe_w = np.where(arc, w, 1.0)
-    s1, c1 = np.sin(th), np.cos(th)
-    s2, c2 = np.sin(th + turn), np.cos(th + turn)
-    k = v * dt * (1.0 - turn**2 / 6.0)  # series: v dt [cos th - (w dt)/2 sin th - (w dt)^2/6 cos th]
-    dx = np.where(arc, v / safe_w * (s2 - s1), k * c1 - 0.5 * v * dt * turn * s1)
-    dy = np.where(arc, -v / safe_w * (c2 - c1), k * s1 + 0.5 * v * dt * turn * c1)
-    return dx, dy
+_SERIES_LIMIT = 1e-3  # |omega * dt| below which F_u is evaluated by its Taylor series in omega
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -180,7 +162,7 @@ class UnicycleModel:
     """Constant (v, omega) over dt with exact arc integration; the prediction of Eq. 4-7.
 
     ``x' = x + v/w (sin(th + w dt) - sin th)``, ``y' = y - v/w (cos(th + w dt) - cos th)``,
-    ``th' = th + w dt`` (see :func:`arc_increment` for the small-``w`` series).
+    ``th' = th + w dt``, evaluated by :func:`visnav.geometry.arc_step` (stable as ``w -> 0``).
 
     Control noise Q (the "Q" of Eq. 6) is diagonal in (v, omega), with standard deviations
     ``sigma_v = sigma_v_mps + alpha_v * |v|`` and ``sigma_w = sigma_omega_radps + alpha_omega * |w|``.
@@ -201,13 +183,12 @@ class UnicycleModel:
             raise ConfigError("sigma_omega_radps (0) and alpha_omega (0) cannot both be 0")
 
     def predict(self, robot: FloatArray, u: FloatArray, dt_s: float) -> FloatArray:
-        dx, dy = arc_increment(robot[2], u[0], u[1], dt_s)
-        return np.array([robot[0] + dx, robot[1] + dy, wrap_angle(robot[2] + u[1] * dt_s)])
+        return arc_step(robot, u[0] * dt_s, u[1] * dt_s)
 
     def jacobians(self, robot: FloatArray, u: FloatArray, dt_s: float) -> tuple[FloatArray, FloatArray]:
         th = robot[2]
         v, w = u
-        dx, dy = arc_increment(th, v, w, dt_s)
+        dx, dy = arc_step(robot, v * dt_s, w * dt_s)[:2] - robot[:2]
         F_x = np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx], [0.0, 0.0, 1.0]])
         s1, c1 = np.sin(th), np.cos(th)
         if abs(w * dt_s) > _SERIES_LIMIT:

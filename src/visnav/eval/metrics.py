@@ -17,7 +17,7 @@ IROS 2012), re-implemented for SE(2) and vectorised; the test-suite checks them 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -83,7 +83,31 @@ class ErrorStats:
 
 
 @dataclass(frozen=True)
-class AteResult:
+class _TranslationStats:
+    """Statistics of per-pose (ATE) or per-pair (RPE) translation errors, metres."""
+
+    rmse_m: float
+    mean_m: float
+    median_m: float
+    std_m: float
+    min_m: float
+    max_m: float
+    sse: float
+    n: int
+
+    @staticmethod
+    def _fields_from(stats: ErrorStats) -> dict[str, Any]:
+        return {"rmse_m": stats.rmse, "mean_m": stats.mean, "median_m": stats.median, "std_m": stats.std,
+                "min_m": stats.min, "max_m": stats.max, "sse": stats.sse, "n": stats.n}
+
+    def _stats_dict(self) -> dict[str, float | int]:
+        return {"rmse_m": self.rmse_m, "mean_m": self.mean_m, "median_m": self.median_m,
+                "std_m": self.std_m, "min_m": self.min_m, "max_m": self.max_m, "sse": self.sse,
+                "n": self.n}
+
+
+@dataclass(frozen=True)
+class AteResult(_TranslationStats):
     """Absolute trajectory error (translation part of APE), metres.
 
     Attributes
@@ -98,14 +122,6 @@ class AteResult:
     aligned : bool, whether ``T_ref_est`` was estimated.
     """
 
-    rmse_m: float
-    mean_m: float
-    median_m: float
-    std_m: float
-    min_m: float
-    max_m: float
-    sse: float
-    n: int
     T_ref_est: FloatArray = field(repr=False)
     errors_m: FloatArray = field(repr=False)
     t_s: FloatArray = field(repr=False)
@@ -113,13 +129,11 @@ class AteResult:
 
     def as_dict(self) -> dict[str, float | int | bool | list[float]]:
         """The scalar statistics and the alignment, JSON-ready."""
-        return {"rmse_m": self.rmse_m, "mean_m": self.mean_m, "median_m": self.median_m,
-                "std_m": self.std_m, "min_m": self.min_m, "max_m": self.max_m, "sse": self.sse,
-                "n": self.n, "aligned": self.aligned, "T_ref_est": self.T_ref_est.tolist()}
+        return {**self._stats_dict(), "aligned": self.aligned, "T_ref_est": self.T_ref_est.tolist()}
 
 
 @dataclass(frozen=True)
-class RpeResult:
+class RpeResult(_TranslationStats):
     """Relative pose error over index pairs ``(i, j)``: translation in metres, rotation in degrees.
 
     Attributes
@@ -135,14 +149,6 @@ class RpeResult:
     delta, delta_unit, all_pairs : the pair selection used.
     """
 
-    rmse_m: float
-    mean_m: float
-    median_m: float
-    std_m: float
-    min_m: float
-    max_m: float
-    sse: float
-    n: int
     errors_m: FloatArray = field(repr=False)
     rot_errors_deg: FloatArray = field(repr=False)
     rotation_deg: ErrorStats = field(repr=False)
@@ -154,9 +160,7 @@ class RpeResult:
 
     def as_dict(self) -> dict[str, object]:
         """The scalar statistics (translation and rotation) and the pair selection, JSON-ready."""
-        return {"rmse_m": self.rmse_m, "mean_m": self.mean_m, "median_m": self.median_m,
-                "std_m": self.std_m, "min_m": self.min_m, "max_m": self.max_m, "sse": self.sse,
-                "n": self.n, "rotation_deg": self.rotation_deg.as_dict(), "delta": self.delta,
+        return {**self._stats_dict(), "rotation_deg": self.rotation_deg.as_dict(), "delta": self.delta,
                 "delta_unit": self.delta_unit, "all_pairs": self.all_pairs}
 
 
@@ -307,8 +311,7 @@ def ate(traj_ref: Trajectory, traj_est: Trajectory, align: bool = True) -> AteRe
     errors = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
     s = ErrorStats.from_errors(errors)
     return AteResult(
-        rmse_m=s.rmse, mean_m=s.mean, median_m=s.median, std_m=s.std, min_m=s.min, max_m=s.max,
-        sse=s.sse, n=s.n, T_ref_est=T, errors_m=errors, t_s=traj_ref.t_s.copy(), aligned=align,
+        **AteResult._fields_from(s), T_ref_est=T, errors_m=errors, t_s=traj_ref.t_s.copy(), aligned=align,
     )
 
 
@@ -471,8 +474,7 @@ def rpe(
     rot_deg = np.degrees(np.abs(E[:, 2]))
     s = ErrorStats.from_errors(errors)
     return RpeResult(
-        rmse_m=s.rmse, mean_m=s.mean, median_m=s.median, std_m=s.std, min_m=s.min, max_m=s.max,
-        sse=s.sse, n=s.n, errors_m=errors, rot_errors_deg=rot_deg,
+        **RpeResult._fields_from(s), errors_m=errors, rot_errors_deg=rot_deg,
         rotation_deg=ErrorStats.from_errors(rot_deg), pairs=pairs, t_s=traj_ref.t_s[j].copy(),
         delta=delta, delta_unit=delta_unit, all_pairs=all_pairs,
     )

@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 
 from visnav.estimation import integrate_odometry
 from visnav.eval import Report, plot_errors_over_time, plot_trajectories, trajectory_metrics, write_tum
-from visnav.eval.metrics import associate, ate
+from visnav.eval.metrics import ate
 from visnav.maps import scan_endpoints
 from visnav.sensors import OdometryLog, ScanLog
 from visnav.trajectory import Trajectory
@@ -56,15 +56,10 @@ def run_dead_reckoning(
     Adds a section to ``report``; the caller writes ``metrics.json`` and the report.
     """
     on_stage("dead reckoning")
-    odo = odometry
-    start_t = max(odo.t_s[0], ground_truth.t_s[0])
-    if odo.t_s[0] < start_t:
-        keep = odo.t_s >= start_t
-        odo = OdometryLog(odo.t_s[keep], odo.v_mps[keep], odo.omega_radps[keep])
+    keep = odometry.t_s >= ground_truth.t_s[0]  # start where the truth, hence the start pose, is known
+    odo = OdometryLog(odometry.t_s[keep], odometry.v_mps[keep], odometry.omega_radps[keep])
     start_pose = ground_truth.interpolate([odo.t_s[0]]).poses[0]
-    estimate = integrate_odometry(odo, start_pose)
-    inside = (estimate.t_s >= ground_truth.t_s[0]) & (estimate.t_s <= ground_truth.t_s[-1])
-    estimate = Trajectory(estimate.t_s[inside], estimate.poses[inside])
+    estimate = integrate_odometry(odo, start_pose).slice_time(ground_truth.t_s[0], ground_truth.t_s[-1])
     truth = ground_truth.interpolate(estimate.t_s)
 
     on_stage("evaluating")
@@ -84,8 +79,7 @@ def run_dead_reckoning(
             landmarks_true=objects_xy,
         ),
     }
-    ref, est = associate(truth, estimate)
-    errors = ate(ref, est, align=False)
+    errors = ate(truth, estimate, align=False)  # same time stamps: no association needed
     files["errors_png"] = plot_errors_over_time(
         folder / "errors.png",
         errors.t_s - errors.t_s[0],
