@@ -1,11 +1,22 @@
 """Button detection on the real panel photos and elevator / button detection on randomised buildings.
 
 Real photos (``$VISNAV_DATA/elevator_buttons``, 6 annotated photos, 93 buttons; the whole photo is the
-indicated area; a detection counts at IoU >= 0.5): :class:`visnav.vision.buttons.ButtonDetector` against
-the textbook way, ``cv2.HoughCircles`` alone (every circle a button), with precision, recall and seconds
-per photo; also split into the halves {t1, t3, t5} and {t2, t6, t8}. The detector's parameters were set
-while looking at all six photos, so neither half is a clean held-out set (there is no other annotated
-photo here).
+indicated area; a detection counts at IoU >= 0.5), side by side:
+
+- ``ours``: :class:`visnav.vision.buttons.ButtonDetector` with the panel layout reasoning (nothing
+  learned; its rules and thresholds were designed while looking at these six photos, so this is an
+  in-sample figure);
+- ``plain``: the same detector without the layout reasoning (``panel_layout=False``, the earlier detector);
+- ``verifier_lopo``: the two-stage detector (:class:`visnav.vision.button_verifier.ButtonVerifier`, HOG +
+  logistic regression on the candidates), leave-one-photo-out: each photo scored by a verifier fitted on
+  the other five (counts summed over the six folds);
+- ``synthetic_sK``: the two-stage detector fitted on 100 panels rendered by
+  :func:`visnav.sim.button_patches.render_panel` with seed K (no real photo used: out of sample for the
+  verifier), seeds 0, 1, 2;
+- ``hough``: the textbook way, ``cv2.HoughCircles`` alone (every circle a button).
+
+Each with precision, recall and seconds per photo; also split into the halves {t1, t3, t5} and
+{t2, t6, t8}.
 
 Randomised buildings: laser elevator detection (door pointed at / plain wall pointed at) and camera button
 detection (hall and car panels), :func:`visnav.pipelines.elevator_world.evaluate_elevator_detection` and
@@ -25,6 +36,7 @@ import numpy as np
 from visnav.datasets.elevator_buttons import load_elevator_buttons
 from visnav.datasets.paths import dataset_dir
 from visnav.eval.detection import match_detections, precision_recall
+from visnav.pipelines.buttons_eval import make_detectors
 from visnav.pipelines.elevator_world import evaluate_button_detection, evaluate_elevator_detection
 from visnav.vision.buttons import ButtonDetector
 
@@ -54,13 +66,24 @@ def hough_only(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def real_photos() -> None:
     items = load_elevator_buttons(dataset_dir("elevator_buttons"))
-    det = ButtonDetector()
-    methods = {"ours": lambda img: (lambda d: (d.boxes_xyxy, d.scores))(det.detect(img)), "hough": hough_only}
+    lopo, _ = make_detectors(items, "verifier")
+    per_photo = {
+        "ours": [ButtonDetector()] * len(items),
+        "plain": [ButtonDetector(panel_layout=False)] * len(items),
+        "verifier_lopo": lopo,
+    }
+    for seed in range(3):
+        per_photo[f"synthetic_s{seed}"] = make_detectors(items, "synthetic", seed=seed)[0]
+    methods = {
+        name: [lambda img, d=d: (lambda r: (r.boxes_xyxy, r.scores))(d.detect(img)) for d in dets]
+        for name, dets in per_photo.items()
+    }
+    methods["hough"] = [hough_only] * len(items)
     halves = {"half_t1t3t5": {"t1", "t3", "t5"}, "half_t2t6t8": {"t2", "t6", "t8"}}
     images = [(a.image_path.stem, a.load(), a.boxes_xyxy) for a in items]
-    for name, fn in methods.items():
+    for name, fns in methods.items():
         results, times = {}, []
-        for stem, img, truth in images:
+        for (stem, img, truth), fn in zip(images, fns, strict=True):
             fn(img)  # warm-up (OpenCV allocations)
             t0 = time.perf_counter()
             boxes, scores = fn(img)

@@ -15,6 +15,7 @@ from visnav.eval.detection import DetectionCounts, box_iou, match_detections, pr
 from visnav.geometry import compose, inverse, transform_points
 from visnav.sim.building import office_building
 from visnav.sim.building_sim import BuildingSim
+from visnav.vision.button_layout import panel_layout
 from visnav.vision.buttons import ButtonDetector, extract_template, match_template, nms_boxes
 
 
@@ -171,3 +172,82 @@ def test_cli_eval_buttons_bad_folder(tmp_path, capsys):
         main(["eval", "buttons", "--dir", str(tmp_path), "--out", str(tmp_path / "run")])
     assert exc.value.code == 2
     assert "no Pascal-VOC" in capsys.readouterr().err
+
+
+# ---- panel layout (labelled panels) -----------------------------------------------------------------
+def _labelled_panel() -> tuple[np.ndarray, np.ndarray]:
+    """4x2 label units (dark plate with a number, push button on its right) and a column of three
+    unlabelled key-like circles on the left."""
+    img = np.full((420, 360, 3), 160, np.uint8)
+    truth = []
+    for r in range(4):
+        for c in range(2):
+            x, y = 110 + 130 * c, 60 + 85 * r
+            cv2.rectangle(img, (x, y), (x + 40, y + 40), (30, 30, 30), -1)
+            cv2.putText(img, str(2 * r + c + 1), (x + 8, y + 32), cv2.FONT_HERSHEY_SIMPLEX, 1, (240,) * 3, 2)
+            cx, cy = x + 66, y + 20
+            cv2.circle(img, (cx, cy), 20, (70, 70, 70), -1, cv2.LINE_AA)
+            cv2.circle(img, (cx, cy), 15, (215, 215, 215), -1, cv2.LINE_AA)
+            truth.append([x, y, cx + 20, y + 40])
+    for y in (80, 165, 250):
+        cv2.circle(img, (40, y), 20, (70, 70, 70), -1, cv2.LINE_AA)
+        cv2.circle(img, (40, y), 15, (215, 215, 215), -1, cv2.LINE_AA)
+    return img, np.array(truth, dtype=float)
+
+
+def test_panel_style_keeps_label_units_and_drops_unlabelled_circles():
+    img, truth = _labelled_panel()
+    det = ButtonDetector().detect(img)
+    m = match_detections(det.boxes_xyxy, truth, det.scores)
+    assert (m.true_positives, m.false_positives) == (8, 0)
+    assert set(det.kinds) == {"unit"}
+    plain = ButtonDetector(panel_layout=False).detect(img)  # without the layout rule the keys stay
+    assert match_detections(plain.boxes_xyxy, truth, plain.scores).false_positives == 3
+
+
+def test_panel_layout_completes_a_unit_from_the_panel_style_and_drops_odd_sizes():
+    work = np.full((200, 400), 160, np.uint8)
+    units = np.array([[10, 10, 90, 50], [110, 10, 190, 50], [210, 10, 290, 50]], dtype=float)
+    cores = np.array([[50, 10, 90, 50], [150, 10, 190, 50], [250, 10, 290, 50]], dtype=float)
+    for u in units:  # label text: edges in the label area of every unit
+        cv2.putText(work, "8", (int(u[0]) + 8, 45), cv2.FONT_HERSHEY_SIMPLEX, 1.0, 20, 2)
+    cv2.putText(work, "8", (318, 145), cv2.FONT_HERSHEY_SIMPLEX, 1.0, 20, 2)
+    lone = np.array([[350, 110, 390, 150]], dtype=float)  # circle with a label on its left
+    tiny = np.array([[10, 150, 16, 160]], dtype=float)  # a display segment
+    boxes = np.vstack([units, lone, tiny])
+    kinds = np.array([2, 2, 2, 1, 0])
+    scores, all_cores = np.array([0.9, 0.9, 0.9, 0.8, 0.7]), np.vstack([cores, lone, tiny])
+    b, s, k = panel_layout(work, boxes, scores, kinds, all_cores)
+    assert b.shape == (4, 4) and list(k) == [2, 2, 2, 2]
+    assert np.allclose(b[3], [310, 110, 390, 150])  # completed with rho = 1 diameter, kappa = 1
+    work[100:160, 300:350] = 160  # no label: the lone circle is not a button of this panel
+    b, _, _ = panel_layout(work, boxes, scores, kinds, all_cores)
+    assert b.shape == (3, 4)
+
+
+def test_layout_reasoning_is_off_for_a_pointed_area(rng):
+    """repetition_weight = 0 (the simulated robot's small search area): panel_layout changes nothing."""
+    img, _ = _labelled_panel()
+    img = np.clip(img + rng.normal(0, 3, img.shape), 0, 255).astype(np.uint8)
+    a = ButtonDetector(repetition_weight=0.0).detect(img)
+    b = ButtonDetector(repetition_weight=0.0, panel_layout=False).detect(img)
+    assert np.array_equal(a.boxes_xyxy, b.boxes_xyxy) and a.kinds == b.kinds
+
+
+def test_real_photos_reach_the_issue_targets(require_dataset):
+    """In-sample regression check (the rules were designed on these six photos): P, R >= 0.85."""
+    from visnav.pipelines.buttons_eval import evaluate_buttons
+
+    m = evaluate_buttons(require_dataset("elevator_buttons"))
+    assert m["precision"] >= 0.85 and m["recall"] >= 0.85
+    plain = evaluate_buttons(require_dataset("elevator_buttons"), mode="plain")
+    assert plain["precision"] < m["precision"]
+
+
+def test_cli_eval_buttons_bad_mode(tmp_path, capsys):
+    from visnav.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["eval", "buttons", "--dir", str(tmp_path), "--mode", "magic", "--out", str(tmp_path / "r")])
+    assert exc.value.code == 2
+    assert "mode" in capsys.readouterr().err

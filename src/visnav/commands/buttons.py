@@ -23,6 +23,21 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             ),
         ] = None,
         iou: Annotated[float, typer.Option(min=0.05, max=1.0, help="IoU of a true positive.")] = 0.5,
+        mode: Annotated[
+            str,
+            typer.Option(
+                help=(
+                    "rules: shape search + panel layout (nothing learned); plain: without the layout "
+                    "reasoning; verifier: + a HOG/logistic-regression verifier fitted on --train-dir "
+                    "(leave-one-photo-out when that is --dir or not given); synthetic: that verifier "
+                    "fitted on panels rendered by the simulator (--seed)."
+                )
+            ),
+        ] = "rules",
+        train_dir: Annotated[
+            Path | None,
+            typer.Option("--train-dir", help="Annotated photos to fit the verifier on (--mode verifier)."),
+        ] = None,
         seed: SeedOption = 0,
         out: OutOption = None,
     ) -> None:
@@ -33,11 +48,20 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
 
         folder_in = dir if dir is not None else dataset_dir("elevator_buttons")
         folder = run_folder(out, "eval-buttons")
-        with stages(total=3) as on_stage:
-            metrics = evaluate_buttons(folder_in, folder, iou_threshold=iou, on_stage=on_stage)
+        with stages(total=4 if mode in ("verifier", "synthetic") else 3) as on_stage:
+            metrics = evaluate_buttons(
+                folder_in,
+                folder,
+                mode=mode,
+                train_folder=train_dir,
+                seed=seed,
+                iou_threshold=iou,
+                on_stage=on_stage,
+            )
         print_summary(
             folder,
             {
+                "method": metrics["method"],
                 "images": metrics["n_images"],
                 "annotated buttons": metrics["n_annotated_buttons"],
                 "precision": metrics["precision"],

@@ -4,6 +4,19 @@ Each photo is searched as a whole (the whole photo is the "indicated area"); a d
 overlaps an annotated ``button`` box with IoU >= 0.5 (greedy one-to-one matching in decreasing score,
 :mod:`visnav.eval.detection`). Writes ``metrics.json`` (``precision``, ``recall``, ``n_images``, counts,
 per-image rows, seconds per photo), a few annotated photos and ``report.html`` into the run folder.
+
+Modes (``mode``):
+
+- ``"rules"`` (default): :class:`~visnav.vision.buttons.ButtonDetector` with the panel-layout reasoning;
+  nothing is learned;
+- ``"plain"``: the same detector without the layout reasoning (``panel_layout=False``), the shape search
+  the simulated robot uses;
+- ``"verifier"``: the two-stage detector :class:`~visnav.vision.button_verifier.ButtonVerifier`, fitted
+  on the annotated photos of ``train_folder``; when that is the scored folder itself (or not given),
+  leave-one-photo-out: each photo is scored by a verifier fitted on all the others;
+- ``"synthetic"``: the same two-stage detector fitted on ``n_synthetic`` panels rendered by
+  :func:`visnav.sim.button_patches.render_panel` (seeded by ``seed``; no real photo is used, so every
+  scored photo is out of sample for the verifier).
 """
 
 from __future__ import annotations
@@ -16,13 +29,16 @@ import cv2
 import numpy as np
 
 from visnav.datasets.elevator_buttons import AnnotatedImage, load_elevator_buttons
+from visnav.errors import ConfigError
 from visnav.eval.detection import MatchResult, match_detections, precision_recall
 from visnav.eval.report import Report
 from visnav.io import atomic_write_bytes, save_json
 from visnav.pipelines.odometry import StageCallback, ignore_stage
 from visnav.vision.buttons import ButtonDetections, ButtonDetector
 
-__all__ = ["evaluate_buttons", "draw_detections"]
+__all__ = ["evaluate_buttons", "draw_detections", "MODES", "make_detectors"]
+
+MODES = ("rules", "plain", "verifier", "synthetic")
 
 
 def draw_detections(
@@ -45,7 +61,7 @@ def draw_detections(
 
 
 def _score_one(
-    detector: ButtonDetector, item: AnnotatedImage, iou: float
+    detector: Any, item: AnnotatedImage, iou: float
 ) -> tuple[np.ndarray, ButtonDetections, MatchResult, float]:
     image = item.load()
     t0 = time.perf_counter()
@@ -54,26 +70,76 @@ def _score_one(
     return image, det, match_detections(det.boxes_xyxy, item.boxes_xyxy, det.scores, iou_threshold=iou), dt
 
 
+def make_detectors(
+    items: list[AnnotatedImage],
+    mode: str = "rules",
+    *,
+    train_folder: str | Path | None = None,
+    same_folder: bool = True,
+    detector: ButtonDetector | None = None,
+    seed: int = 0,
+    n_synthetic: int = 100,
+) -> tuple[list[Any], str]:
+    """One detector per photo of ``items`` for ``mode`` (module docstring) and a line describing it."""
+    if mode not in MODES:
+        raise ConfigError(f"mode ({mode!r}) must be one of {MODES}")
+    if mode == "rules":
+        return [detector or ButtonDetector()] * len(items), "rule-based, panel layout"
+    if mode == "plain":
+        return [detector or ButtonDetector(panel_layout=False)] * len(items), "rule-based, no panel layout"
+    from visnav.vision.button_verifier import ButtonVerifier
+
+    base = detector or ButtonDetector()
+    if mode == "synthetic":
+        from visnav.sim.button_patches import render_panels
+
+        panels = render_panels(n_synthetic, np.random.default_rng(seed))
+        v = ButtonVerifier(detector=base).fit([p[0] for p in panels], [p[1] for p in panels])
+        return [v] * len(items), f"verifier fitted on {n_synthetic} synthetic panels (seed {seed})"
+    if train_folder is not None and not same_folder:
+        train = load_elevator_buttons(train_folder)
+        v = ButtonVerifier(detector=base).fit([a.load() for a in train], [a.boxes_xyxy for a in train])
+        return [v] * len(items), f"verifier fitted on {len(train)} photos of {train_folder}"
+    if len(items) < 2:
+        raise ConfigError("leave-one-photo-out needs at least 2 annotated photos (or another --train-dir)")
+    images, truths = [a.load() for a in items], [a.boxes_xyxy for a in items]
+    out = []
+    for k in range(len(items)):
+        rest = [i for i in range(len(items)) if i != k]
+        out.append(ButtonVerifier(detector=base).fit([images[i] for i in rest], [truths[i] for i in rest]))
+    return out, f"verifier, leave-one-photo-out over {len(items)} photos"
+
+
 def evaluate_buttons(
     folder: str | Path,
     out_folder: str | Path | None = None,
     *,
     detector: ButtonDetector | None = None,
+    mode: str = "rules",
+    train_folder: str | Path | None = None,
+    seed: int = 0,
     iou_threshold: float = 0.5,
     n_report_images: int = 4,
     on_stage: StageCallback = ignore_stage,
 ) -> dict[str, Any]:
     """Detect buttons in every annotated photo under ``folder``; returns (and, with ``out_folder``, writes)
     the metrics."""
-    det = detector or ButtonDetector()
+    if mode not in MODES:
+        raise ConfigError(f"mode ({mode!r}) must be one of {MODES}")
     on_stage("loading annotations")
     items = load_elevator_buttons(folder)
+    same = train_folder is None or Path(train_folder).resolve() == Path(folder).resolve()
+    if mode in ("verifier", "synthetic"):
+        on_stage("fitting the verifier")
+    detectors, how = make_detectors(
+        items, mode, train_folder=train_folder, same_folder=same, detector=detector, seed=seed
+    )
     on_stage("detecting buttons")
     rows: list[dict[str, Any]] = []
     matches: list[MatchResult] = []
     times: list[float] = []
     shown: list[tuple[str, np.ndarray]] = []
-    for item in items:
+    for item, det in zip(items, detectors, strict=True):
         image, found, m, dt = _score_one(det, item, iou_threshold)
         matches.append(m)
         times.append(dt)
@@ -91,15 +157,20 @@ def evaluate_buttons(
         if out_folder is not None and len(shown) < n_report_images:
             shown.append((item.image_path.stem, draw_detections(image, item.boxes_xyxy, found, m)))
     counts = precision_recall(matches)
+    base = detector or ButtonDetector(panel_layout=mode != "plain")
     metrics: dict[str, Any] = {
         "dataset": str(folder),
         "n_images": len(items),
         "n_annotated_buttons": int(sum(r["n_buttons"] for r in rows)),
         "iou_threshold": iou_threshold,
+        "mode": mode,
+        "method": how,
+        "train_folder": None if train_folder is None else str(train_folder),
+        "seed": seed,
         **counts.to_dict(),
         "seconds_per_image": float(np.mean(times)),
         "per_image": rows,
-        "detector": {k: getattr(det, k) for k in det.__dataclass_fields__},
+        "detector": {k: getattr(base, k) for k in base.__dataclass_fields__},
     }
     if out_folder is not None:
         on_stage("writing report")
@@ -115,7 +186,8 @@ def _write(folder: Path, metrics: dict[str, Any], shown: list[tuple[str, np.ndar
         "Button detection",
         (
             "Circular (Hough) and rectangular (contour) button shapes, label plates joined to their button, "
-            "scored by repetition in rows and columns; a detection counts at IoU >= "
+            "scored by repetition in rows and columns, panel layout (size agreement, label style); "
+            f"method: {metrics['method']}. A detection counts at IoU >= "
             f"{metrics['iou_threshold']} with an annotated button (greedy one-to-one matching)."
         ),
     )

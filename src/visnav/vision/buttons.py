@@ -13,12 +13,26 @@ Algorithm (:meth:`ButtonDetector.detect`), on the indicated area rescaled to ``w
    ``cv2.HoughCircles`` (``HOUGH_GRADIENT_ALT``). Sizes between ``min_size_frac`` and
    ``max_size_frac`` of the area's longer side.
 2. **Label plates.** A circle with a dark, equally tall plate touching its left side becomes one
-   button unit (the ADA layout: tactile label immediately left of the push button).
+   button unit (the ADA layout: tactile label immediately left of the push button). With the panel
+   layout on, every rectangle candidate of plate size just left of a circle also pairs with it
+   (:meth:`ButtonDetector._paired_units`).
 3. **Repetition.** Buttons on a panel come in rows and columns of equal size. A candidate's score is
    its shape quality times ``1 - exp(-n / 2)``, ``n`` the number of other distinct candidates of the
-   same size (within ``size_tolerance`` in log scale) in its row or column.
+   same size (within ``size_tolerance`` in log scale) in its row or column. With the panel layout on,
+   peers must be neighbours (within ``neighbour_sizes`` sizes) and are counted along chains of mutual
+   peers (under perspective the size drifts along a row, so its two ends are no direct peers).
 4. **Suppression.** Greedy non-maximum suppression; of two boxes that nest, the larger one of a similar
    score survives (bezel over face). Detections scoring below ``min_score`` are dropped.
+5. **Panel layout** (:func:`visnav.vision.button_layout.panel_layout`, with the panel layout on):
+   odd-sized detections are dropped; on a labelled panel a lone circle becomes a unit of the panel's
+   style when a label is beside it and is dropped otherwise (key switches, lamps), and signs go.
+
+The panel layout (steps 2-3 extensions and 5) needs the whole panel in view: it is on when
+``panel_layout`` is true and ``repetition_weight > 0`` (``visnav eval buttons``); the simulated robot
+searches a small pointed area with ``repetition_weight = 0`` and gets steps 1-4 only.
+
+The two-stage variant (candidates of steps 1-2 scored by a learned verifier, then steps 4-5) is
+:class:`visnav.vision.button_verifier.ButtonVerifier`.
 
 Images are ``(row, col)`` arrays, grey or BGR ``uint8``; boxes are ``(x_min, y_min, x_max, y_max)``
 pixels of the full image (``x`` = column). No I/O.
@@ -33,12 +47,20 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from visnav.errors import ConfigError, check_positive
+from visnav.vision.button_layout import KIND_CIRCLE, KIND_RECT, KIND_UNIT, panel_layout
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["ButtonDetections", "ButtonDetector", "extract_template", "match_template", "nms_boxes"]
+__all__ = [
+    "ButtonCandidates",
+    "ButtonDetections",
+    "ButtonDetector",
+    "extract_template",
+    "match_template",
+    "nms_boxes",
+]
 
-_KIND_RECT, _KIND_CIRCLE, _KIND_UNIT = 0, 1, 2
+_KIND_RECT, _KIND_CIRCLE, _KIND_UNIT = KIND_RECT, KIND_CIRCLE, KIND_UNIT
 KIND_NAMES = ("rect", "circle", "unit")
 
 
@@ -65,6 +87,33 @@ class ButtonDetections:
         """Box centres, shape (N, 2) [px] (``x`` = column)."""
         b = self.boxes_xyxy
         return np.column_stack([(b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2])
+
+
+@dataclass(frozen=True)
+class ButtonCandidates:
+    """All candidates of one search (steps 1-2), on the search area rescaled to the work size.
+
+    Attributes
+    ----------
+    work : ndarray (h, w) uint8, the rescaled grey search area.
+    scale : float, work pixels per image pixel.
+    offset_xy : ndarray (2,), the search area's top-left corner in image pixels.
+    boxes : ndarray (N, 4), work pixels.
+    quality : ndarray (N,), shape quality in [0, 1].
+    kinds : ndarray (N,) int, index into ``KIND_NAMES``.
+    cores : ndarray (N, 4), the push button itself (the circle of a unit; the box otherwise).
+    """
+
+    work: NDArray[np.uint8]
+    scale: float
+    offset_xy: FloatArray
+    boxes: FloatArray
+    quality: FloatArray
+    kinds: NDArray[np.int64]
+    cores: FloatArray
+
+    def __len__(self) -> int:
+        return int(self.boxes.shape[0])
 
 
 def _as_grey(image: ArrayLike) -> NDArray[np.uint8]:
@@ -147,6 +196,14 @@ class ButtonDetector:
     repetition_weight : float, default=1.0
         Weight ``w`` of the repetition cue: score = quality * (1 - w + w * repetition). A single hall button
         has no peers, so a robot searching a small pointed area uses ``w = 0``.
+    panel_layout : bool, default=True
+        Layout reasoning for a whole panel in view, used only when ``repetition_weight > 0``: label plates
+        found as rectangle candidates are paired with the circle on their right (step 2), repetition peers
+        must lie within ``neighbour_sizes`` button sizes (step 3) and the panel-style rule applies
+        (step 5). With ``repetition_weight = 0`` (a small pointed area) the detector is the plain shape
+        search of steps 1-4, as in the simulated building.
+    neighbour_sizes : float, default=4.0
+        Largest centre distance of a repetition peer, in button widths (rows) or heights (columns).
     """
 
     shapes: tuple[str, ...] = ("circle", "rect")
@@ -159,6 +216,8 @@ class ButtonDetector:
     min_score: float = 0.35
     label_units: bool = True
     repetition_weight: float = 1.0
+    panel_layout: bool = True
+    neighbour_sizes: float = 4.0
 
     def __post_init__(self) -> None:
         bad = [s for s in self.shapes if s not in ("circle", "rect")]
@@ -177,6 +236,7 @@ class ButtonDetector:
         if self.max_aspect < 1.0:
             raise ConfigError(f"max_aspect ({self.max_aspect!r}) must be >= 1")
         check_positive("size_tolerance", self.size_tolerance)
+        check_positive("neighbour_sizes", self.neighbour_sizes)
         if not (0.0 <= self.repetition_weight <= 1.0):
             raise ConfigError(f"repetition_weight ({self.repetition_weight!r}) must be in [0, 1]")
         if not (0.0 <= self.min_score < 1.0):
@@ -185,21 +245,40 @@ class ButtonDetector:
     # ------------------------------------------------------------------------------------------ API
     def detect(self, image: ArrayLike, roi_xyxy: ArrayLike | None = None) -> ButtonDetections:
         """Buttons in ``image`` (grey or BGR ``uint8``), searched inside ``roi_xyxy`` (default: all)."""
+        cand = self.candidates(image, roi_xyxy)
+        if len(cand) == 0:
+            return ButtonDetections(np.empty((0, 4)), np.empty(0), ())
+        w = self.repetition_weight
+        score = cand.quality * (1.0 - w + w * self._repetition(cand.boxes)) if w > 0 else cand.quality.copy()
+        return self.select(cand, score)
+
+    def candidates(self, image: ArrayLike, roi_xyxy: ArrayLike | None = None) -> ButtonCandidates:
+        """Step 1-2 candidates (all of them, before scoring) on the rescaled search area."""
         grey = _as_grey(image)
         x0, y0, x1, y1 = self._roi(grey.shape, roi_xyxy)
         area = grey[y0:y1, x0:x1]
         scale = self.work_size_px / max(area.shape)
         interp = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
         work = np.asarray(cv2.resize(area, None, fx=scale, fy=scale, interpolation=interp), dtype=np.uint8)
-        boxes, quality, kinds = self._candidates(work)
-        if boxes.shape[0] == 0:
-            return ButtonDetections(np.empty((0, 4)), np.empty(0), ())
-        w = self.repetition_weight
-        score = quality * (1.0 - w + w * self._repetition(boxes)) if w > 0 else quality.copy()
-        keep = nms_boxes(boxes, score)
+        boxes, quality, kinds, cores = self._candidates(work)
+        return ButtonCandidates(work, scale, np.array([x0, y0], dtype=float), boxes, quality, kinds, cores)
+
+    def repetition(self, boxes: FloatArray) -> FloatArray:
+        """The step-3 repetition cue in [0, 1) of candidate boxes (N, 4) [work pixels]."""
+        return self._repetition(np.asarray(boxes, dtype=float).reshape(-1, 4))
+
+    def select(self, cand: ButtonCandidates, score: FloatArray) -> ButtonDetections:
+        """Steps 4-5 on scored candidates: suppression, the score threshold, panel layout; image pixels."""
+        keep = nms_boxes(cand.boxes, score)
         keep = keep[score[keep] >= self.min_score]
-        out = boxes[keep] / scale + np.array([x0, y0, x0, y0], dtype=float)
-        return ButtonDetections(out, score[keep], tuple(KIND_NAMES[k] for k in kinds[keep]))
+        boxes, kinds = cand.boxes[keep], cand.kinds[keep]
+        sc = score[keep]
+        if self._layout_on and keep.size:
+            circles = cand.boxes[cand.kinds == _KIND_CIRCLE]
+            boxes, sc, kinds = panel_layout(cand.work, boxes, sc, kinds, cand.cores[keep], circles)
+        x0, y0 = cand.offset_xy
+        out = boxes / cand.scale + np.array([x0, y0, x0, y0], dtype=float)
+        return ButtonDetections(out, sc, tuple(KIND_NAMES[k] for k in kinds))
 
     # ----------------------------------------------------------------------------------- internals
     @staticmethod
@@ -220,7 +299,9 @@ class ButtonDetector:
         side = float(max(work.shape))
         return self.min_size_frac * side, self.max_size_frac * side
 
-    def _candidates(self, work: NDArray[np.uint8]) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
+    def _candidates(
+        self, work: NDArray[np.uint8]
+    ) -> tuple[FloatArray, FloatArray, NDArray[np.int64], FloatArray]:
         parts: list[tuple[FloatArray, FloatArray, int]] = []
         if "rect" in self.shapes:
             parts.append((*self._rect_candidates(work), _KIND_RECT))
@@ -229,12 +310,53 @@ class ButtonDetector:
         boxes = np.vstack([p[0] for p in parts]).reshape(-1, 4)
         quality = np.concatenate([p[1] for p in parts])
         kinds = np.concatenate([np.full(p[0].shape[0], p[2], dtype=np.int64) for p in parts])
+        cores = boxes.copy()
         if self.label_units and "circle" in self.shapes:
-            ub, uq = self._label_units(work, boxes, kinds)
+            ub, uq, uc = self._label_units(work, boxes, kinds)
+            if self._layout_on and "rect" in self.shapes:
+                pb, pq, pc = self._paired_units(boxes, kinds)
+                ub, uq, uc = np.vstack([ub, pb]), np.concatenate([uq, pq]), np.vstack([uc, pc])
             boxes = np.vstack([boxes, ub])
             quality = np.concatenate([quality, uq])
             kinds = np.concatenate([kinds, np.full(ub.shape[0], _KIND_UNIT, dtype=np.int64)])
-        return boxes, quality, kinds
+            cores = np.vstack([cores, uc])
+        return boxes, quality, kinds, cores
+
+    @property
+    def _layout_on(self) -> bool:
+        return self.panel_layout and self.repetition_weight > 0
+
+    @staticmethod
+    def _paired_units(
+        boxes: FloatArray, kinds: NDArray[np.int64]
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Label plate (a rectangle candidate) + the circle on its right -> one unit box (step 2).
+
+        A plate of circle diameter ``D`` pairs when its right edge lies within ``[-0.25 D, 0.8 D]`` of the
+        circle's left edge, its centre row within ``0.3 D`` of the circle's, its height in
+        ``[0.6 D, 1.6 D]`` and its width in ``[0.5 D, 2.6 D]``; every such pair is a candidate.
+        """
+        circ, rect = boxes[kinds == _KIND_CIRCLE], boxes[kinds == _KIND_RECT]
+        if circ.shape[0] == 0 or rect.shape[0] == 0:
+            return np.empty((0, 4)), np.empty(0), np.empty((0, 4))
+        d = (circ[:, 3] - circ[:, 1])[:, None]
+        gap = circ[:, None, 0] - rect[None, :, 2]
+        dy = np.abs((circ[:, None, 1] + circ[:, None, 3]) - (rect[None, :, 1] + rect[None, :, 3])) / 2
+        rh, rw = rect[None, :, 3] - rect[None, :, 1], rect[None, :, 2] - rect[None, :, 0]
+        ok = (
+            (gap >= -0.25 * d)
+            & (gap <= 0.8 * d)
+            & (dy <= 0.3 * d)
+            & (rh >= 0.6 * d)
+            & (rh <= 1.6 * d)
+            & (rw >= 0.5 * d)
+            & (rw <= 2.6 * d)
+        )
+        ci, ri = np.nonzero(ok)
+        c, r = circ[ci], rect[ri]
+        top, bottom = np.minimum(c[:, 1], r[:, 1]), np.maximum(c[:, 3], r[:, 3])
+        u = np.column_stack([r[:, 0], top, np.maximum(c[:, 2], r[:, 2]), bottom])
+        return u, np.full(u.shape[0], 0.95), c
 
     def _binarisations(self, work: NDArray[np.uint8]) -> list[NDArray[np.uint8]]:
         blur = cv2.GaussianBlur(work, (5, 5), 0)
@@ -285,7 +407,7 @@ class ButtonDetector:
 
     def _label_units(
         self, work: NDArray[np.uint8], boxes: FloatArray, kinds: NDArray[np.int64]
-    ) -> tuple[FloatArray, FloatArray]:
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Circle + dark label plate on its left -> one unit box (section 2 of the module docstring).
 
         Left of each circle (diameter ``D``), in the band of the circle's rows, the columns whose pixels
@@ -295,9 +417,9 @@ class ButtonDetector:
         """
         circ = boxes[kinds == _KIND_CIRCLE]
         if circ.shape[0] == 0:
-            return np.empty((0, 4)), np.empty(0)
+            return np.empty((0, 4)), np.empty(0), np.empty((0, 4))
         dark = work < 0.55 * float(np.median(work))
-        out = []
+        out, used = [], []
         for x0, y0, x1, y1 in circ:
             d = y1 - y0
             ya, yb = int(max(y0 + 0.15 * d, 0)), int(min(y1 - 0.15 * d, work.shape[0]))
@@ -318,8 +440,9 @@ class ButtonDetector:
             left = xb - 1 - run_end
             top, bottom = self._plate_rows(dark, left, x0, y0, y1)
             out.append((left, min(y0, top), x1, max(y1, bottom)))
+            used.append((x0, y0, x1, y1))
         u = np.asarray(out, dtype=float).reshape(-1, 4)
-        return u, np.full(u.shape[0], 1.0)
+        return u, np.full(u.shape[0], 1.0), np.asarray(used, dtype=float).reshape(-1, 4)
 
     @staticmethod
     def _plate_rows(
@@ -344,7 +467,8 @@ class ButtonDetector:
         return float(ya + top), float(ya + bottom + 1)
 
     def _repetition(self, boxes: FloatArray) -> FloatArray:
-        """``1 - exp(-n/2)``, n = distinct same-size candidates in the same row or column."""
+        """``1 - exp(-n/2)``, n = distinct same-size candidates in the same row or column (with the panel
+        layout: neighbours within ``neighbour_sizes``, counted along chains of peers)."""
         w = boxes[:, 2] - boxes[:, 0]
         h = boxes[:, 3] - boxes[:, 1]
         cx = (boxes[:, 0] + boxes[:, 2]) / 2
@@ -355,12 +479,30 @@ class ButtonDetector:
         )
         row = np.abs(cy[:, None] - cy[None, :]) < 0.25 * h[:, None]
         col = np.abs(cx[:, None] - cx[None, :]) < 0.25 * w[:, None]
+        if self._layout_on:  # peers are neighbours on the panel, not anything in the same image row
+            k = self.neighbour_sizes
+            row &= np.abs(cx[:, None] - cx[None, :]) < k * w[:, None]
+            col &= np.abs(cy[:, None] - cy[None, :]) < k * h[:, None]
         apart_x = np.abs(cx[:, None] - cx[None, :]) > 0.9 * w[:, None]
         apart_y = np.abs(cy[:, None] - cy[None, :]) > 0.9 * h[:, None]
         peer = same & ((row & apart_x) | (col & apart_y))
         # count distinct peers: peers that sit at distinct places (cluster duplicates within half a size)
         n = np.array([self._distinct(cx[p], cy[p], w[i], h[i]) for i, p in enumerate(peer)])
+        if self._layout_on:
+            n = np.maximum(n, self._chained(peer & peer.T, cx, cy, w, h))
         return 1.0 - np.exp(-n / 2.0)
+
+    def _chained(
+        self, peer: NDArray[np.bool_], cx: FloatArray, cy: FloatArray, w: FloatArray, h: FloatArray
+    ) -> NDArray[np.int64]:
+        """Distinct other members of each candidate's chain of mutual peers (connected components): under
+        perspective the size drifts along a row or column, so its ends are no direct peers of each other."""
+        from scipy.sparse.csgraph import connected_components
+
+        _, label = connected_components(peer, directed=False)
+        members = [label == label[i] for i in range(len(cx))]
+        n = [self._distinct(cx[m], cy[m], w[i], h[i]) - 1 for i, m in enumerate(members)]
+        return np.asarray(n, dtype=np.int64)
 
     @staticmethod
     def _distinct(cx: FloatArray, cy: FloatArray, w: float, h: float) -> int:
