@@ -6,7 +6,9 @@
   or below the paper's (6.2 m, 3.6 m, 3.0 deg). ``--association jcbb`` (default: joint compatibility +
   iterated EKF) or ``nn`` (the paper's nearest neighbour, one feature type at a time).
 * Route: ``--runs`` laps of the campus (odometry + visual update every 4 m): ATE of the EKF and of dead
-  reckoning, and the run-averaged NEES per frame against the 95% chi-square band for that many runs.
+  reckoning, and the run-averaged NEES per frame against the 95% chi-square band for that many runs;
+  per feature type the mean NIS of the fused observations against its band (and against the band of
+  values truncated at the 99% association gate), to tell which measurement model is off.
 
 Runs go through :func:`visnav.pipelines.runner.run_many` (local process pool, ``--jobs``; or a Dask
 scheduler with ``--scheduler tcp://host:8786``); each task carries its seed, so results do not depend
@@ -24,7 +26,7 @@ import time
 import numpy as np
 
 from visnav.estimation.consistency import consistency_test
-from visnav.pipelines.localize import PAPER_FINAL_STD, route_scenario, table1_scenario
+from visnav.pipelines.localize import NIS_DOF, PAPER_FINAL_STD, nis_summary, route_scenario, table1_scenario
 from visnav.pipelines.runner import run_many
 
 
@@ -37,11 +39,14 @@ def table1_task(task: dict) -> tuple[bool, list[float], float]:
     return r.inside_95, [float(s[0]), float(s[1]), float(np.rad2deg(s[2]))], float(np.hypot(*e))
 
 
-def route_task(task: dict) -> tuple[np.ndarray, float, float]:
+def route_task(task: dict) -> tuple[np.ndarray, float, float, dict[str, np.ndarray]]:
     r = route_scenario(
-        np.random.default_rng([task["seed"], 1000 + task["k"]]), association=task["association"]
+        np.random.default_rng([task["seed"], 1000 + task["k"]]),
+        association=task["association"],
+        use_vanishing_points=task["route_vps"],
+        max_frames=task.get("max_frames"),
     )
-    return r.frame_nees, r.ate_rmse_m, r.ate_rmse_odometry_m
+    return r.frame_nees, r.ate_rmse_m, r.ate_rmse_odometry_m, r.nis
 
 
 def main() -> None:
@@ -89,6 +94,15 @@ def main() -> None:
     print(f"nees_band_95={ct.band[0]:.3f},{ct.band[1]:.3f}")
     print(f"nees_mean_inside_band={ct.band[0] <= values.mean() <= ct.band[1]}")
     print(f"nees_fraction_of_frames_in_band={ct.fraction_inside:.3f}")
+    nis = nis_summary({k: np.concatenate([r[3][k] for r in rr]) for k in NIS_DOF})
+    for k in NIS_DOF:
+        if f"nis_mean_{k}" in nis:
+            lo, hi = nis[f"nis_band_{k}"]
+            print(
+                f"nis_mean_{k}={nis[f'nis_mean_{k}']:.3f} nis_band_{k}={lo:.3f},{hi:.3f} "
+                f"nis_band_gated_{k}={nis[f'nis_band_gated_{k}'][0]:.3f},{nis[f'nis_band_gated_{k}'][1]:.3f} "
+                f"nis_count_{k}={nis[f'nis_count_{k}']}"
+            )
     print(f"route_wall_s={time.perf_counter() - t0:.1f}")
 
 

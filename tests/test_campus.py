@@ -61,6 +61,9 @@ def test_cli_campus_smoke(tmp_path):
     for key in ("table1", "final_std_m_m_deg", "ate_rmse_m", "ate_rmse_odometry_m", "nees_mean", "nees_band"):
         assert key in m
     assert [r["feature"] for r in m["table1"]][0] == "initial"
+    for kind in ("wall", "vanishing_point", "corner"):  # per-feature NIS with its chi-square band
+        assert m[f"nis_count_{kind}"] > 0 and len(m[f"nis_band_{kind}"]) == 2
+        assert m[f"nis_mean_{kind}"] > 0
     for f in ("ellipses_table1.png", "route.png", "report.html", "table1.txt", "pose_after_each_feature.csv"):
         assert (out / f).is_file()
 

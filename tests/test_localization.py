@@ -194,3 +194,55 @@ def test_iterated_update_equals_ekf_for_a_linear_model_and_beats_it_when_nonline
     one = iterated_update(x0, P0, {0: 3}, pairs, max_iter=1)
     it = iterated_update(x0, P0, {0: 3}, pairs)
     assert np.hypot(*(it.x[:2] - true[:2])) < 0.3 < np.hypot(*(one.x[:2] - true[:2]))
+
+
+def _predicted_cov(model, v, w, dt, n_steps):
+    from visnav.estimation.ekf import EKF
+
+    ekf = EKF(np.zeros(3), np.diag([1e-12, 1e-12, 1e-12]))
+    for _ in range(n_steps):
+        ekf.predict(model, [v, w], dt)
+    return ekf.robot_cov
+
+
+def test_slip_odometry_q_matches_the_encoder_error_model_and_not_the_step_size(rng):
+    """Q from the encoder model's random slip: the predicted covariance after 10 m does not depend on dt,
+    and equals the spread of 4000 simulated slip draws (EncoderErrorModel.true_increments)."""
+    from visnav.geometry import arc_step
+    from visnav.pipelines.localize import odometry_model
+    from visnav.sim.campus import campus_encoder_errors
+    from visnav.sim.robot import DiffDriveParams, body_to_wheel
+
+    model, errors, robot = odometry_model(), campus_encoder_errors(), DiffDriveParams()
+    v, w, dt, n = 1.0, 0.05, 0.1, 100  # 10 m on a gentle arc
+    P = _predicted_cov(model, v, w, dt, n)
+    P_fine = _predicted_cov(model, v, w, dt / 4, 4 * n)
+    np.testing.assert_allclose(P, P_fine, rtol=0.02)
+    assert P[2, 2] == pytest.approx(errors.yaw_noise_std_rad_per_sqrt_m**2 * 10.0, rel=0.01)
+    wl, wr = body_to_wheel(v, w, robot)
+    runs = 4000
+    pose = np.zeros((runs, 3))
+    for _ in range(n):
+        ds, dth = errors.true_increments(wl * dt, wr * dt, robot, rng.standard_normal((runs, 2)))
+        pose = arc_step(pose, ds, dth)
+    mean = model.predict(np.zeros(3), np.array([v * n * dt, w * n * dt]), 1.0)  # the noise-free arc
+    e = pose - mean
+    emp = e.T @ e / runs
+    np.testing.assert_allclose(np.diag(emp), np.diag(P), rtol=0.12)
+    assert emp[1, 2] == pytest.approx(P[1, 2], rel=0.12)
+
+
+def test_route_benchmark_honours_no_vanishing_points():
+    """`benchmarks/localize_montecarlo.py --route-no-vp` reaches the filter (it used to be ignored)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "localize_montecarlo.py"
+    spec = importlib.util.spec_from_file_location("localize_montecarlo", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    task = {"seed": 0, "k": 0, "association": "jcbb", "max_frames": 2}
+    with_vp = mod.route_task({**task, "route_vps": True})
+    without = mod.route_task({**task, "route_vps": False})
+    assert with_vp[3]["vanishing_point"].size > 0
+    assert without[3]["vanishing_point"].size == 0 and without[3]["wall"].size > 0

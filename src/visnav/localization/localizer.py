@@ -116,7 +116,9 @@ class RoughMapLocalizer:
     camera : StereoCamera
         The left camera sits at the robot origin looking along robot x (horizontal axis).
     motion : UnicycleModel, optional
-        Odometry noise model (default ``sigma_v = 0.02 m/s + 5% |v|``, ``sigma_w = 0.01 rad/s + 5% |w|``).
+        Odometry noise model (default ``sigma_v = 0.02 m/s + 5% |v|``, ``sigma_w = 0.01 rad/s + 5% |w|``,
+        a generic guess; when the odometry's error model is known, derive Q from it with
+        :class:`visnav.localization.motion.SlipOdometryModel`, as the campus route does).
     gate_probability : float, default=0.99
         Chi-square gate of the matching.
     max_range_m : float, default=80

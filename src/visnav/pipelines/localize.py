@@ -15,7 +15,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -32,10 +32,20 @@ from visnav.geometry import wrap_angle
 from visnav.io import atomic_write_text, save_json
 from visnav.localization.frontend import StereoFrontEnd
 from visnav.localization.localizer import PoseRecord, RoughMapLocalizer
+from visnav.localization.motion import SlipOdometryModel
 from visnav.maps.rough_map import RoughMap, load_example_map
 from visnav.pipelines.odometry import StageCallback, ignore_stage
 from visnav.sensors import OdometryLog
-from visnav.sim.campus import CampusRig, CampusWorld, campus_waypoints, render_stereo, simulate_route
+from visnav.sim.campus import (
+    CampusRig,
+    CampusWorld,
+    campus_encoder_errors,
+    campus_waypoints,
+    render_stereo,
+    simulate_route,
+)
+from visnav.sim.odometry import EncoderErrorModel
+from visnav.sim.robot import DiffDriveParams
 from visnav.trajectory import Trajectory
 from visnav.vision.stereo import StereoCamera
 
@@ -199,6 +209,66 @@ class RouteResult:
     observed: dict[str, int]
     ate_rmse_m: float
     ate_rmse_odometry_m: float
+    nis: dict[str, FloatArray] = field(default_factory=dict)  # kind -> NIS of every fused observation
+
+    def nis_summary(self) -> dict[str, Any]:
+        """Mean NIS per feature type with its 95% chi-square bands (:func:`nis_summary`)."""
+        return nis_summary(self.nis)
+
+
+NIS_DOF = {"wall": 2, "vanishing_point": 1, "corner": 2}
+
+
+def gated_nis_band(
+    dof: int, n: int, gate_probability: float = 0.99, probability: float = 0.95
+) -> tuple[float, float]:
+    """95% band of the mean of ``n`` chi-square(``dof``) values each truncated at the association gate
+    ``q = chi2.ppf(gate_probability, dof)`` (normal approximation; moments of the truncated chi-square:
+    ``E[X; X<q] = k F_{k+2}(q)``, ``E[X^2; X<q] = k (k+2) F_{k+4}(q)``). Vanishing points are gated one by
+    one, so this is their band; walls and corners are gated jointly (JCBB), which truncates each value
+    less, so their expected mean lies between this band's centre and ``dof``."""
+    from scipy.stats import chi2, norm
+
+    q = chi2.ppf(gate_probability, dof)
+    m1 = dof * chi2.cdf(q, dof + 2) / gate_probability
+    m2 = dof * (dof + 2) * chi2.cdf(q, dof + 4) / gate_probability
+    half = float(norm.ppf(0.5 + probability / 2) * np.sqrt(max(m2 - m1 * m1, 0.0) / max(n, 1)))
+    return float(m1 - half), float(m1 + half)
+
+
+def nis_summary(nis: dict[str, FloatArray]) -> dict[str, Any]:
+    """Per feature type: ``nis_count_<kind>``, ``nis_mean_<kind>``, ``nis_band_<kind>`` (the two-sided
+    95% band of the mean of that many independent chi-square values of the kind's dof) and
+    ``nis_band_gated_<kind>`` (the same for values truncated at the 99% association gate,
+    :func:`gated_nis_band`): a mean above the band means a noise covariance too small (or a bias, or
+    wrong pairings), below it one too large."""
+    out: dict[str, Any] = {}
+    for kind, dof in NIS_DOF.items():
+        v = np.asarray(nis.get(kind, []), dtype=float)
+        out[f"nis_count_{kind}"] = int(v.size)
+        if v.size:
+            out[f"nis_mean_{kind}"] = float(v.mean())
+            out[f"nis_band_{kind}"] = list(chi2_band(dof, int(v.size)))
+            out[f"nis_band_gated_{kind}"] = list(gated_nis_band(dof, int(v.size)))
+    return out
+
+
+def odometry_model(
+    errors: EncoderErrorModel | None = None,
+    robot: DiffDriveParams | None = None,
+    ticks_per_rev: int | None = None,
+) -> SlipOdometryModel:
+    """The localiser's Q from the encoder error model's documented random-slip parameters
+    (default: :func:`visnav.sim.campus.campus_encoder_errors`, the campus robot's)."""
+    errors = campus_encoder_errors() if errors is None else errors
+    robot = DiffDriveParams() if robot is None else robot
+    ticks = errors.ticks_per_rev if ticks_per_rev is None else ticks_per_rev
+    return SlipOdometryModel(
+        distance_std_m_per_sqrt_m=errors.distance_noise_std_m_per_sqrt_m,
+        yaw_std_rad_per_sqrt_m=errors.yaw_noise_std_rad_per_sqrt_m,
+        quantisation_m=0.0 if ticks is None else 2 * np.pi * robot.wheel_radius_m / ticks,
+        track_m=robot.track_m,
+    )
 
 
 def route_scenario(
@@ -216,7 +286,13 @@ def route_scenario(
     """Drive the campus loop; EKF with odometry prediction and visual updates every ``frame_every_m``
     (``association`` as in :func:`table1_scenario`; with ``"jcbb"`` each frame is associated jointly and
     fused by the iterated EKF, :meth:`RoughMapLocalizer.update_frame`). ``use_vanishing_points=False``
-    leaves the vanishing points out (their errors repeat from frame to frame, see the benchmark)."""
+    leaves the vanishing points out.
+
+    The prediction's Q comes from the encoder error model that drives the simulated robot
+    (:func:`odometry_model`: random slip of 2 cm and 0.01 rad per square-root metre); the localiser's
+    generic default (0.01 rad/s heading noise) gave a heading variance ten times too small per metre,
+    which made the route NEES 7.3 over 50 runs (band [2.36, 3.72]). ``RouteResult.nis`` holds the NIS of
+    every fused observation per feature type (:func:`nis_summary`)."""
     rough = load_example_map() if rough is None else rough
     rig = CampusRig() if rig is None else rig
     rng_world, rng_route, rng_img, rng_prior = rng.spawn(4)
@@ -229,10 +305,11 @@ def route_scenario(
     mean0 = rng_prior.multivariate_normal(gt.poses[0], P0)
     frames = route.frame_steps if max_frames is None else route.frame_steps[:max_frames]
     n_steps = len(gt) if max_frames is None else int(frames[-1]) + 1
-    loc = RoughMapLocalizer(rough, rig.camera)
+    loc = RoughMapLocalizer(rough, rig.camera, motion=odometry_model())
     loc.start(mean0, P0)
     front = _frontend(rig)
     odo = route.odometry
+    nis: dict[str, list[float]] = {k: [] for k in NIS_DOF}
     est = np.empty((n_steps, 3))
     covs, nees, ftimes = [], [], []
     matched = {"wall": 0, "vanishing_point": 0, "corner": 0}
@@ -254,6 +331,7 @@ def route_scenario(
             for up in ups:
                 matched[up.kind] += up.n_matched
                 observed[up.kind] += up.n_observed
+                nis[up.kind] += [m[3] for m in up.matches]
             e = loc.pose - gt.poses[n]
             e[2] = wrap_angle(e[2])
             P = loc.pose_cov
@@ -279,6 +357,7 @@ def route_scenario(
         observed,
         float(ate(ref, est_traj, align=False).rmse_m),
         float(ate(ref, dr, align=False).rmse_m),
+        {k: np.array(v) for k, v in nis.items()},
     )
 
 
@@ -331,11 +410,14 @@ def table1_montecarlo(n_runs: int, seed: int = 0) -> dict[str, Any]:
 def route_montecarlo(n_runs: int, seed: int = 0, **kwargs: Any) -> dict[str, Any]:
     """Average NEES (per frame, over runs) against the 95% chi-square band; ATE vs dead reckoning."""
     nees_runs, ates, ates_dr = [], [], []
+    nis: dict[str, list[FloatArray]] = {k: [] for k in NIS_DOF}
     for k in range(n_runs):
         r = route_scenario(np.random.default_rng([seed, 1000 + k]), **kwargs)
         nees_runs.append(r.frame_nees)
         ates.append(r.ate_rmse_m)
         ates_dr.append(r.ate_rmse_odometry_m)
+        for kind in NIS_DOF:
+            nis[kind].append(r.nis.get(kind, np.zeros(0)))
     n = min(len(v) for v in nees_runs)
     values = np.array([v[:n] for v in nees_runs])
     ct = consistency_test(values, dof=3)
@@ -347,6 +429,7 @@ def route_montecarlo(n_runs: int, seed: int = 0, **kwargs: Any) -> dict[str, Any
         "nees_fraction_of_frames_in_band": ct.fraction_inside,
         "ate_rmse_m_mean": float(np.mean(ates)),
         "ate_rmse_odometry_m_mean": float(np.mean(ates_dr)),
+        **nis_summary({k: np.concatenate(v) for k, v in nis.items()}),
     }
 
 
@@ -419,6 +502,7 @@ def run_campus(
             "route_frames": len(rr.frame_nees),
             "route_matched": rr.matched,
             "route_observed": rr.observed,
+            **rr.nis_summary(),
         }
     )
     if n_montecarlo > 0:
@@ -430,6 +514,7 @@ def run_campus(
         metrics["nees_mean"] = mc_route["nees_mean"]
         metrics["nees_band"] = mc_route["nees_band"]
         metrics["nees_band_runs"] = n_montecarlo
+        metrics.update({k: v for k, v in mc_route.items() if k.startswith("nis_")})
     on_stage("writing metrics and report")
     sec = report.add_section(
         "Rough-map localisation (paper 000-1)",
@@ -589,6 +674,7 @@ def run_user_data(
     t_now = float(odo.t_s[0])
     poses, times, covs = [loc.pose], [t_now], [loc.pose_cov]
     counts = {"wall": [0, 0], "vanishing_point": [0, 0], "corner": [0, 0]}
+    nis: dict[str, list[float]] = {k: [] for k in NIS_DOF}
     for t, lf, rf in pairs:
         t_now = _predict_until(loc, odo, t_now, t)
         left, right = cv2.imread(str(lf), cv2.IMREAD_GRAYSCALE), cv2.imread(str(rf), cv2.IMREAD_GRAYSCALE)
@@ -602,6 +688,7 @@ def run_user_data(
         ):
             counts[up.kind][0] += up.n_matched
             counts[up.kind][1] += up.n_observed
+            nis[up.kind] += [m[3] for m in up.matches]
         if t > times[-1]:
             poses.append(loc.pose)
             times.append(t)
@@ -619,6 +706,7 @@ def run_user_data(
         "final_pose": poses[-1].tolist(),
         "final_std_m_m_deg": [float(s[0]), float(s[1]), float(np.rad2deg(s[2]))],
         "matched_observed": counts,
+        **nis_summary({k: np.array(v) for k, v in nis.items()}),
     }
     save_json(folder / "metrics.json", metrics)
     return metrics
