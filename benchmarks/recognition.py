@@ -1,9 +1,11 @@
 """Object recognition per 320 x 240 frame, 12 objects in the database; and recall over a living-room lap.
 
 Timing (all in one process, medians over the same rendered living-room frames, interleaved):
-(a) ours      : ``ObjectRecognizer.detect`` -- upright SIFT, one FLANN k-d forest query for all objects,
-                ratio test, vectorised RANSAC affine per object.
-(b) textbook  : full SIFT ``detectAndCompute``, then per object a ``cv2.BFMatcher`` 2-NN + ratio test
+(a) ours      : ``ObjectRecognizer.detect`` -- upright SIFT, one FLANN k-d forest query for all objects
+                (the database holds each object at 3 scales x 2 simulated tilts), ratio test, vectorised
+                RANSAC affine per object, homography centre when >= 16 inliers.
+(b) textbook  : full SIFT ``detectAndCompute`` (frontal views only, no tilts), then per object a
+                ``cv2.BFMatcher`` 2-NN + ratio test
                 and ``cv2.estimateAffine2D`` (RANSAC), as the OpenCV tutorials do.
 (c) floor     : SIFT extraction alone -- ``detectAndCompute`` (full SIFT) and our upright extraction
                 (OpenCV 4.13 has no upright switch: detect, angles to 0, compute = two pyramids).
@@ -159,10 +161,18 @@ def main() -> None:
     # ---- timing on a spread of lap frames
     pick = np.linspace(0, n - 1, min(args.frames_timing, n)).astype(int)
     timing_frames = [frames[i] for i in pick]
-    sift_full = cv2.SIFT_create(contrastThreshold=db.extractor.contrast_threshold)
+    sift_full = cv2.SIFT_create(
+        contrastThreshold=db.extractor.contrast_threshold,
+        enable_precise_upscale=db.extractor.precise_upscale,
+    )
     bf_objects = []
     db_full = build_database(
-        world, upright=False, scales=db.scales, contrast_threshold=db.extractor.contrast_threshold
+        world,
+        upright=False,
+        scales=db.scales,
+        tilts=(1.0,),
+        contrast_threshold=db.extractor.contrast_threshold,
+        precise_upscale=db.extractor.precise_upscale,
     )
     for i in range(len(db_full)):
         sel = db_full.owner_ == i

@@ -4,11 +4,15 @@
 ``--scheduler tcp://host:8786`` for a Dask cluster). Bearings: the true bearings of the well-visible
 posters plus 0.003 rad noise at 5 Hz (``bearings="geometry"``; rendering and recognising ~1000 frames per
 run would take minutes per run). Prints, per mode, the robot-pose NEES averaged over runs and time, the
-share of time steps whose run-average lies in the two-sided 95 % chi-square band (3 dof, n runs), and
-the mean ATE.
+share of time steps whose run-average lies in the two-sided 95 % chi-square band (3 dof, n runs), the
+mean ATE, and the landmark RMSE over the registered landmarks (``n_landmarks``; every landmark of the
+delayed modes, the inverse-depth landmarks whose position std fell under 0.15 m) and over all of them.
 
     .venv/bin/python benchmarks/slam_consistency.py [--runs 50] [--modes paper,consistent,inverse-depth]
-        [--scheduler ADDRESS] [--workers N]
+        [--scheduler ADDRESS] [--workers N] [--from-pixels]
+
+``--from-pixels`` renders and recognises every frame instead (the real pipeline; ~2.5 min of CPU per
+3-lap run on this machine, so 50 runs per mode want a Dask cluster: ``--scheduler``).
 """
 
 from __future__ import annotations
@@ -30,11 +34,13 @@ def main() -> None:
     ap.add_argument("--scheduler", default=None)
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--calibration", default="on", help="on, off, or on,off (online turn-rate scale)")
+    ap.add_argument("--from-pixels", action="store_true", help="bearings from rendered frames (slow)")
     args = ap.parse_args()
     modes = args.modes.split(",")
     calibs = [c == "on" for c in args.calibration.split(",")]
+    bearings = "pixels" if args.from_pixels else "geometry"
     tasks = [
-        {"seed": s, "init_mode": m, "laps": args.laps, "bearings": "geometry", "calibration": c}
+        {"seed": s, "init_mode": m, "laps": args.laps, "bearings": bearings, "calibration": c}
         for m in modes
         for c in calibs
         for s in range(args.runs)
@@ -48,7 +54,7 @@ def main() -> None:
         description="SLAM Monte Carlo",
     )
     lo, hi = chi2_band(3, args.runs)
-    print(f"runs={args.runs} laps={args.laps} bearings=geometry band95_avg_nees=[{lo:.3f},{hi:.3f}]")
+    print(f"runs={args.runs} laps={args.laps} bearings={bearings} band95_avg_nees=[{lo:.3f},{hi:.3f}]")
     for mode, calib in [(m, c) for m in modes for c in calibs]:
         rs = [
             r
@@ -66,7 +72,10 @@ def main() -> None:
             f"ate_mean_m={np.mean([r['ate_rmse_m'] for r in rs]):.3f} "
             f"ate_aligned_mean_m={np.mean([r['ate_rmse_aligned_m'] for r in rs]):.3f} "
             f"heading_err_mean_deg={np.mean([r['final_heading_error_deg'] for r in rs]):.2f} "
-            f"landmark_rmse_mean_m={np.mean([r['landmark_rmse_m'] for r in rs]):.3f}"
+            f"landmark_rmse_mean_m={np.mean([r['landmark_rmse_m'] for r in rs]):.3f} "
+            f"n_landmarks_mean={np.mean([r['n_landmarks'] for r in rs]):.1f} "
+            f"landmark_rmse_all_mean_m={np.mean([r['landmark_rmse_all_m'] for r in rs]):.3f} "
+            f"n_landmarks_in_filter_mean={np.mean([r['n_landmarks_in_filter'] for r in rs]):.1f}"
         )
 
 

@@ -6,7 +6,12 @@ robot time / (recognition + SLAM wall time), target >= 2; rendering is the simul
 counted. Beside it: the SLAM alone, and the per-update time of the structured in-place EKF against the
 textbook dense update (``visnav.estimation.reference.dense_update``) on a state of the same size.
 
-    .venv/bin/python benchmarks/slam_realtime.py [--laps 3] [--camera-rate-hz 5]
+    .venv/bin/python benchmarks/slam_realtime.py [--laps 3] [--camera-rate-hz 5] [--seed 0]
+
+Landmark figures: ``landmark_rmse_m`` is over the *registered* landmarks (inverse-depth landmarks whose
+position std fell under 0.15 m, the paper's registration threshold; ``n_landmarks`` of them),
+``landmark_rmse_all_m`` over every landmark in the filter (``n_landmarks_in_filter``, candidates seen
+from one spot or head-on included), out of the 12 posters of the room.
 """
 
 from __future__ import annotations
@@ -41,6 +46,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--laps", type=int, default=3)
     ap.add_argument("--camera-rate-hz", type=float, default=5.0)
+    ap.add_argument("--seed", type=int, default=0)
     ap.add_argument(
         "--calibration",
         choices=["default", "on", "off"],
@@ -51,7 +57,7 @@ def main() -> None:
     cpu0 = time.process_time()
     wall0 = time.perf_counter()
     _, stream, run = slam_on_living_room(
-        seed=0,
+        seed=args.seed,
         laps=args.laps,
         init_mode="inverse-depth",
         bearings="pixels",
@@ -61,11 +67,12 @@ def main() -> None:
     wall = time.perf_counter() - wall0
     cpu = time.process_time() - cpu0
     m = run.metrics
-    n_lm = max(m["n_landmarks"], 1)
+    n_lm = max(m["n_landmarks_in_filter"], 1)
     dense = dense_update_us(n_lm)
     print(
-        f"robot_time_s={m['duration_s']:.1f} frames={stream.stats['n_frames']} "
-        f"detections={stream.stats['n_detections']}"
+        f"seed={args.seed} robot_time_s={m['duration_s']:.1f} frames={stream.stats['n_frames']} "
+        f"detections={stream.stats['n_detections']} recall={stream.stats['recall']:.3f} "
+        f"false_detections={stream.stats['false_detections']}"
     )
     print(
         f"realtime_factor={m['realtime_factor']:.2f} "
@@ -77,12 +84,17 @@ def main() -> None:
     )
     print(
         f"update_us_median={m['update_us_median']:.1f} dense_textbook_update_us={dense:.1f} "
-        f"ratio_dense_to_ours={dense / max(m['update_us_median'], 1e-9):.2f} n_landmarks={m['n_landmarks']}"
+        f"ratio_dense_to_ours={dense / max(m['update_us_median'], 1e-9):.2f} "
+        f"n_landmarks_in_filter={m['n_landmarks_in_filter']}"
     )
     print(
         f"ate_rmse_m={m['ate_rmse_m']:.3f} final_heading_error_deg={m['final_heading_error_deg']:.2f} "
         f"odometry_heading_error_deg={m['final_heading_error_odometry_deg']:.1f} "
-        f"landmark_rmse_m={m['landmark_rmse_m']:.3f} landmark_rmse_mapped_m={m['landmark_rmse_mapped_m']:.3f}"
+        f"landmark_rmse_m={m['landmark_rmse_m']:.3f} n_landmarks={m['n_landmarks']} "
+        f"landmark_rmse_all_m={m['landmark_rmse_all_m']:.3f} "
+        f"n_landmarks_in_filter={m['n_landmarks_in_filter']} "
+        f"landmark_rmse_mapped_m={m['landmark_rmse_mapped_m']:.3f} "
+        f"n_landmarks_mapped={m['n_landmarks_mapped']}"
     )
     print(
         f"odometry_calibration={m['odometry_calibration']} "

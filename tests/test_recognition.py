@@ -89,7 +89,12 @@ def test_box_found_in_box_in_scene(require_dataset, upright):
     assert np.linalg.norm(d.centre_px - want) < 3.0
     assert d.n_inliers >= 30 and 0 < d.confidence < 1
     assert d.bearing_rad == pytest.approx(float(rec.camera.bearing_of_u(d.centre_px[0])))
-    np.testing.assert_allclose(d.affine[:, :2] @ centre_box + d.affine[:, 2], d.centre_px)
+    # with many inliers the centre is the homography's over them, within inlier_px of the affine's
+    affine_centre = d.affine[:, :2] @ centre_box + d.affine[:, 2]
+    assert d.n_inliers >= rec.homography_min_inliers
+    assert np.linalg.norm(affine_centre - d.centre_px) <= rec.inlier_px
+    # measured: 0.19 / 0.18 px (upright / full SIFT) against 0.53 / 0.61 px for the affine's centre
+    assert np.linalg.norm(d.centre_px - want) < np.linalg.norm(affine_centre - want)
 
 
 def _textured(rng, shape=(160, 200)) -> np.ndarray:
@@ -178,10 +183,10 @@ def test_living_room_lap_recall_and_false_detections(living_room):
     """Every 5th frame of a lap at 5 Hz (71 frames): recall of posters >= 40 px wide and >= 80 % in view
     and unoccluded; a detection is false if its object is not in the image at all or its centre is more
     than 5 px from the projected poster centre. The issue's target is recall >= 95 % and <= 1 % false;
-    the full laps of benchmarks/recognition.py give 93.9-96.9 % (seeds 0-2) with <= 0.6 % false, the
-    misses being the dark, sparse hubble_deep_field poster. This subsample (~70 detections) checks
-    recall >= 90 % and at most one false detection, so that a regression fails; the full-lap figures
-    stay in the benchmark."""
+    the full laps of benchmarks/recognition.py give 98.0-100 % (seeds 0-2) with 0 false in 1119
+    detections, the misses being the dark, sparse hubble_deep_field poster. This subsample (~70
+    detections) checks recall >= 90 % and at most one false detection, so that a regression fails;
+    the full-lap figures stay in the benchmark."""
     world, db = living_room
     renderer = CameraRenderer(world)
     rec = ObjectRecognizer(db, renderer.camera)
@@ -253,3 +258,74 @@ def test_detect_is_deterministic(living_room):
     assert [(d.object_id, d.n_inliers) for d in a] == [(d.object_id, d.n_inliers) for d in b]
     rec = ObjectRecognizer(db, random_state=np.random.default_rng(5))
     assert {d.object_id for d in rec.detect(frame)} == {d.object_id for d in a}
+
+
+@pytest.mark.parametrize("pose", [[1.557, 5.2, -1.591], [1.561, 5.385, -1.593]])
+def test_tilted_views_recognise_a_poster_seen_60_degrees_off_its_normal(living_room, pose):
+    """The astronaut poster (id 0) seen ~62 degrees off its normal from the lap: upright SIFT of the
+    frontal image alone misses it in each of 2 noise draws; with the simulated 0.55 tilt of the
+    default database it is found, its centre within 3 px of the projected one, in each."""
+    world, db = living_room
+    assert db.tilts == (1.0, 0.55) and set(np.unique(db.view_)) == {0, 1}
+    flat = ObjectDatabase(tilts=(1.0,))
+    for o in object_images(world):
+        flat.add(o.object_id, o.image, o.centre_px)
+    renderer = CameraRenderer(world)
+    with_tilts, without = ObjectRecognizer(db, renderer.camera), ObjectRecognizer(flat, renderer.camera)
+    for seed in range(2):
+        img, truth = renderer.render_with_truth(pose, np.random.default_rng(seed))
+        assert truth[0].facing and truth[0].visible_fraction > 0.5  # at the edge of the image
+        assert 0 not in {d.object_id for d in without.detect(img)}
+        found = [d for d in with_tilts.detect(img) if d.object_id == 0]
+        assert found and np.linalg.norm(found[0].centre_px - truth[0].centre_px) < 3.0
+
+
+def test_tilts_and_precise_upscale_are_options_that_round_trip(living_room, tmp_path):
+    _, db = living_room
+    assert db.extractor.params()["precise_upscale"] is False
+    db2 = ObjectDatabase.load(db.save(tmp_path / "objects.npz"))
+    assert db2.tilts == db.tilts and not db2.extractor.precise_upscale
+    np.testing.assert_array_equal(db2.view_, db.view_)
+    with pytest.raises(ConfigError, match="tilts"):
+        ObjectDatabase(tilts=(1.0, 1.5))
+
+
+@pytest.mark.parametrize("precise", [False, True])
+def test_keypoint_positions_are_unbiased(living_room, precise):
+    """Mirroring an image maps a keypoint at x to W - 1 - x: half the sum minus (W - 1) / 2 is the
+    extractor's offset. OpenCV's legacy up-scaling reports +0.25 px; the extractor removes it."""
+    _, db = living_room
+    img = db.images_[0]
+    ext = SiftExtractor(contrast_threshold=0.012, precise_upscale=precise)
+    a, b = ext.extract(img).xy, ext.extract(np.ascontiguousarray(img[:, ::-1])).xy
+    mirrored = b.copy()
+    mirrored[:, 0] = img.shape[1] - 1 - mirrored[:, 0]
+    d = np.linalg.norm(a[:, None] - mirrored[None], axis=2)
+    j = d.argmin(axis=1)
+    pair = d[np.arange(len(a)), j] < 1.0
+    assert pair.sum() > 100
+    offset = np.median((a[pair, 0] + b[j[pair], 0] - (img.shape[1] - 1)) / 2)
+    assert abs(offset) < 0.05
+
+
+def test_homography_centre_removes_the_affine_bias_of_a_perspective_view():
+    """A textured plane seen in strong perspective (one side 1.6x taller than the other): the affine's
+    centre is biased by the perspective; the homography over the same inliers maps it to < 0.3 px."""
+    rng = np.random.default_rng(3)
+    obj = _textured(rng, (160, 200))
+    corners = np.array([[0, 0], [199, 0], [199, 159], [0, 159]], np.float32)
+    quad = np.array([[90, 50], [230, 80], [230, 160], [90, 190]], np.float32)
+    H = cv2.getPerspectiveTransform(corners, quad)
+    scene = cv2.warpPerspective(obj, H, (320, 240), borderValue=128)
+    centre = np.array([99.5, 79.5])
+    p = H @ [*centre, 1.0]
+    truth = p[:2] / p[2]
+    db = ObjectDatabase(scales=(1.0, 0.5)).add(1, obj, centre)
+    cam = PinholeCamera.from_hfov()
+    (aff,) = ObjectRecognizer(db, cam, homography_min_inliers=None).detect(scene)
+    (hom,) = ObjectRecognizer(db, cam).detect(scene)
+    assert hom.n_inliers >= 16
+    err_aff, err_hom = np.linalg.norm(aff.centre_px - truth), np.linalg.norm(hom.centre_px - truth)
+    assert err_hom < 0.3 and err_hom < err_aff
+    with pytest.raises(ConfigError, match="homography_min_inliers"):
+        ObjectRecognizer(db, cam, homography_min_inliers=3)

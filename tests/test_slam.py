@@ -300,3 +300,47 @@ def test_turn_rate_calibration_learns_an_over_turning_odometry():
                 assert res.pose_covs.shape == (len(over), 3, 3)
     print(errs)
     assert np.mean(errs["calibrated"]) < 0.95 * np.mean(errs["plain"]), errs
+
+
+def _straight_run(rng, sigma=0.003):
+    """A robot driving 4 m along +x at 0.4 m/s: landmark 0 dead ahead (head-on, no parallax), landmark 1
+    3 m to the side (its bearing sweeps ~70 degrees)."""
+    dt, n = 0.1, 100
+    lms = {0: np.array([8.0, 0.0]), 1: np.array([2.0, 3.0])}
+    t = np.arange(n + 1) * dt
+    odo = OdometryLog(t, np.full(n + 1, 0.4), np.zeros(n + 1))
+    t_obs, ids, bearings = [], [], []
+    for k in range(1, n + 1):
+        x = np.array([0.4 * k * dt, 0.0, 0.0])
+        for lid, p in lms.items():
+            t_obs.append(t[k] - 1e-9)
+            ids.append(lid)
+            bearings.append(float(wrap_angle(np.arctan2(p[1] - x[1], p[0] - x[0]))) + sigma * rng.normal())
+    return odo, np.array(t_obs), np.array(ids), np.array(bearings), lms
+
+
+def test_inverse_depth_registers_only_landmarks_whose_position_is_observed(rng):
+    """Both landmarks enter the filter on their first bearing; only the one seen with parallax is
+    registered (point std under register_std_m); the head-on one stays a candidate, its std metres."""
+    odo, t_obs, ids, b, lms = _straight_run(rng)
+    motion = RateOdometryModel(k_ds=0.01, k_dth=0.01, k_dth_ds=0.005, k_dt_v=0.001, k_dt_w=0.001)
+    slam = BearingOnlySlam(bearing_sigma_rad=0.003, init_mode="inverse-depth", motion=motion)
+    res = slam.run(odo, t_obs, ids, b, start_pose=np.zeros(3), start_cov=np.diag([1e-6] * 3), rng=rng)
+    assert set(res.landmarks) == {0, 1}
+    side, ahead = res.landmarks[1], res.landmarks[0]
+    assert side.registered and not ahead.registered
+    assert np.sqrt(np.linalg.eigvalsh(side.cov)[-1]) < 0.15
+    assert np.sqrt(np.linalg.eigvalsh(ahead.cov)[-1]) > 0.15
+    assert np.linalg.norm(side.mean_xy - lms[1]) < 0.1
+    ids_reg, _, _ = res.landmark_arrays(registered_only=True)
+    assert ids_reg.tolist() == [1]
+    # without the test, every landmark of the filter is registered (the former behaviour)
+    slam_all = BearingOnlySlam(
+        bearing_sigma_rad=0.003,
+        init_mode=make_initializer("inverse-depth", register_std_m=None),
+        motion=motion,
+    )
+    res_all = slam_all.run(odo, t_obs, ids, b, start_pose=np.zeros(3), start_cov=np.diag([1e-6] * 3), rng=rng)
+    assert all(lm.registered for lm in res_all.landmarks.values())
+    with pytest.raises(ConfigError, match="register_std_m"):
+        make_initializer("inverse-depth", register_std_m=-1.0)

@@ -27,7 +27,13 @@ def test_living_room_geometry_one_lap_corrects_heading():
     assert len(stream.t_s) > 100
     assert m["final_heading_error_deg"] < m["final_heading_error_odometry_deg"]
     assert m["ate_rmse_m"] < m["ate_rmse_odometry_m"]
-    assert m["n_landmarks"] >= 6
+    assert m["n_landmarks_in_filter"] >= 6
+    # the map holds only landmarks whose position std fell under 0.15 m; the rest are candidates
+    assert 1 <= m["n_landmarks"] <= m["n_landmarks_in_filter"]
+    assert m["n_landmarks"] + m["n_landmarks_unregistered"] == m["n_landmarks_in_filter"]
+    for lm in run.result.landmarks.values():
+        if lm.registered:
+            assert np.sqrt(np.linalg.eigvalsh(lm.cov)[-1]) < 0.15
 
 
 def test_living_room_from_pixels_short(tmp_path):

@@ -21,6 +21,18 @@ Odometry calibration (``"calibration"`` in the source defaults, ``calibration`` 
 living room (encoder turn-slip), off for MRCLAM (measured not to help there). ``metrics.json`` then has
 ``odometry_calibration`` and ``odometry_turn_scale``.
 
+Landmark metrics (``metrics.json``): ``landmark_rmse_m`` is over the *registered* landmarks,
+``n_landmarks`` of them. The delayed modes (``paper``, ``consistent``) add a landmark to the filter only
+when it registers, so these are all their landmarks. The undelayed inverse-depth mode adds every poster
+on its first sighting but registers it only once the filter's own position std for it falls under
+0.15 m (the paper's registration threshold; see
+:class:`visnav.slam.initialization.InverseDepthInitializer`); the others are candidates whose bearings
+still correct the robot. Posters in the living room seen only from one short stretch of the lap, 55-65
+degrees off their normal, or approached head-on with ~5 degrees of parallax over three laps stay
+candidates. ``landmark_rmse_all_m`` / ``n_landmarks_in_filter`` cover every landmark of the filter,
+``n_landmarks_unregistered`` counts the candidates and ``n_landmarks_true`` the posters. MRCLAM
+registers every landmark (``MRCLAM_DEFAULTS``).
+
 Written files: ``trajectory_est.tum``, ``trajectory_gt.tum``, ``trajectory_odom.tum``,
 ``landmarks.json``, ``metrics.json``, ``slam.png`` (cf. the paper's Fig. 8), ``errors.png``,
 ``grid.png`` / ``grid.npy`` (living room), ``report.html``.
@@ -75,7 +87,12 @@ __all__ = [
 #: Wheel encoders (the living room) drift far less than MRCLAM's commanded velocities, which lag the
 #: robot and over-turn; each source gets the odometry noise of its sensor.
 LIVING_ROOM_DEFAULTS: dict[str, Any] = {
+    # geometric bearings (simulated at 3 mrad): the filter's assumed sigma, as the Monte Carlo uses it
     "bearing_sigma_rad": 0.005,
+    # bearings from pixels (SIFT + affine centre, precise up-scaling): measured over 3 laps of seed 0,
+    # 1123 detections, rms error 1.32 mrad, 95th percentile 1.8 mrad; the filter assumes a little over
+    # twice that, as consecutive frames' errors are correlated
+    "pixel_bearing_sigma_rad": 0.003,
     "motion": RateOdometryModel(k_ds=0.02, k_dth=0.05, k_dth_ds=0.01, k_dt_v=0.002, k_dt_w=0.002),
     "init": {},
     # encoder turn-slip is systematic (the robot turns ~6 % less than its encoders say): estimate the
@@ -86,7 +103,14 @@ MRCLAM_DEFAULTS: dict[str, Any] = {
     "bearing_sigma_rad": 0.035,
     "motion": RateOdometryModel(k_ds=0.1, k_dth=0.1, k_dth_ds=0.1, k_dt_v=0.01, k_dt_w=0.02),
     # MRCLAM sees landmarks up to ~9 m away: the particle ray must reach that far.
-    "init": {"paper": {"max_range_m": 10.0}, "consistent": {"max_range_m": 10.0}},
+    # Every inverse-depth landmark counts as registered here (register_std_m None): with 35 mrad
+    # bearings few MRCLAM landmarks get under the living room's 0.15 m, and the MRCLAM figures are the
+    # robots' ATE; its landmark RMSE stays over every landmark, as before.
+    "init": {
+        "paper": {"max_range_m": 10.0},
+        "consistent": {"max_range_m": 10.0},
+        "inverse-depth": {"register_std_m": None},
+    },
     "command_delay_s": 0.0,
     "odometry_scale": (1.0, 1.0),
     # bearings often arrive after long blind stretches: relinearise the update (iterated EKF)
@@ -322,7 +346,10 @@ def slam_on_living_room(
     if max_time_s is not None:
         keep = odo.t_s <= odo.t_s[0] + max_time_s
         odo = OdometryLog(odo.t_s[keep], odo.v_mps[keep], odo.omega_radps[keep])
-    slam = make_slam(LIVING_ROOM_DEFAULTS, init_mode, **(slam_options or {}))
+    options = dict(slam_options or {})
+    if bearings == "pixels":
+        options.setdefault("bearing_sigma_rad", LIVING_ROOM_DEFAULTS["pixel_bearing_sigma_rad"])
+    slam = make_slam(LIVING_ROOM_DEFAULTS, init_mode, **options)
     start = sim.ground_truth.poses[0]  # the known start pose defines the map frame
     result = _run_from_known_start(slam, odo, stream.t_s, stream.object_id, stream.bearing_rad, start, seed)
     truth = sim.ground_truth.interpolate(result.trajectory.t_s)
@@ -363,17 +390,16 @@ def evaluate_slam(
     nees_t = nees(err, result.pose_covs + 1e-12 * np.eye(3))
     ids, means, _ = result.landmark_arrays()
     known = [i for i, lid in enumerate(ids) if int(lid) in landmarks_true]
-    if known:
-        diff = means[known] - np.array([landmarks_true[int(ids[i])] for i in known])
-        lm_rmse = float(np.sqrt(np.mean(np.sum(diff**2, axis=1))))
-    else:
-        lm_rmse = 0.0
-    # landmarks the filter has actually mapped (>= 10 accepted updates), apart from barely-seen ones
+    registered = [i for i in known if result.landmarks[int(ids[i])].registered]
+    # landmarks with >= 10 accepted updates, apart from barely-seen ones (whether registered or not)
     mapped = [i for i in known if result.landmarks[int(ids[i])].n_updates >= 10]
-    lm_rmse_mapped = 0.0
-    if mapped:
-        diff = means[mapped] - np.array([landmarks_true[int(ids[i])] for i in mapped])
-        lm_rmse_mapped = float(np.sqrt(np.mean(np.sum(diff**2, axis=1))))
+
+    def rmse(rows: list[int]) -> float:
+        if not rows:
+            return 0.0
+        diff = means[rows] - np.array([landmarks_true[int(ids[i])] for i in rows])
+        return float(np.sqrt(np.mean(np.sum(diff**2, axis=1))))
+
     stats = result.stats.as_dict()
     return {
         "init_mode": result.init_mode,
@@ -386,11 +412,18 @@ def evaluate_slam(
         "final_heading_error_deg": abs(m["final_heading_error_deg"]),
         "final_heading_error_odometry_deg": abs(odo["final_heading_error_deg"]),
         "final_position_error_m": m["final_position_error_m"],
-        "landmark_rmse_m": lm_rmse,
-        "landmark_rmse_mapped_m": lm_rmse_mapped,
+        # the map: registered landmarks (every filter landmark in the delayed modes; in the inverse-depth
+        # mode those whose position std fell under register_std_m), and how many
+        "landmark_rmse_m": rmse(registered),
+        "n_landmarks": sum(lm.registered for lm in result.landmarks.values()),
+        # every landmark of the filter, candidates included
+        "landmark_rmse_all_m": rmse(known),
+        "n_landmarks_in_filter": int(len(ids)),
+        "n_landmarks_unregistered": sum(not lm.registered for lm in result.landmarks.values()),
+        "landmark_rmse_mapped_m": rmse(mapped),
         "n_landmarks_mapped": len(mapped),
-        "n_landmarks": int(len(ids)),
         "n_landmarks_pending": len(result.pending),
+        "n_landmarks_true": len(landmarks_true),
         "nees_mean": float(np.mean(nees_t)),
         "nees_median": float(np.median(nees_t)),
         "rejected_observations": stats["rejected_observations"],
@@ -442,6 +475,7 @@ def write_slam_folder(
             "registered_t_s": lm.registered_t_s,
             "n_updates": lm.n_updates,
             "parametrisation": lm.parametrisation,
+            "registered": lm.registered,
             "true_xy_m": run.landmarks_true.get(lid),
         }
         for lid, lm in sorted(res.landmarks.items())
@@ -493,8 +527,9 @@ def _summary_text(m: dict[str, Any]) -> str:
     return (
         f"init mode {m['init_mode']}: ATE {m['ate_rmse_m']:.3f} m (aligned {m['ate_rmse_aligned_m']:.3f} m), "
         f"odometry alone {m['ate_rmse_odometry_m']:.3f} m; final heading error "
-        f"{m['final_heading_error_deg']:.2f} deg; {m['n_landmarks']} landmarks, "
-        f"RMSE {m['landmark_rmse_m']:.3f} m; "
+        f"{m['final_heading_error_deg']:.2f} deg; {m['n_landmarks']} registered landmarks, "
+        f"RMSE {m['landmark_rmse_m']:.3f} m (all {m.get('n_landmarks_in_filter', m['n_landmarks'])} in the "
+        f"filter: {m.get('landmark_rmse_all_m', m['landmark_rmse_m']):.3f} m); "
         f"mean robot-pose NEES {m['nees_mean']:.2f} (3 dof); "
         f"{m['rejected_observations']} observations rejected."
     )
@@ -519,7 +554,19 @@ def plot_slam(
     lt = np.array(list(run.landmarks_true.values())).reshape(-1, 2)
     if lt.size:
         ax.scatter(lt[:, 0], lt[:, 1], marker="*", s=70, c="k", label="landmarks (true)", zorder=4)
-    _, means, covs = run.result.landmark_arrays()
+    all_ids, all_means, _ = run.result.landmark_arrays()
+    ids, means, covs = run.result.landmark_arrays(registered_only=True)
+    candidates = all_means[~np.isin(all_ids, ids)]
+    if len(candidates):
+        ax.scatter(
+            candidates[:, 0],
+            candidates[:, 1],
+            marker="x",
+            s=22,
+            c="tab:gray",
+            label="candidates (position not yet registered)",
+            zorder=5,
+        )
     if len(means):
         ax.scatter(
             means[:, 0],
@@ -533,7 +580,7 @@ def plot_slam(
         )
         ell = covariance_ellipses(means, 0.5 * (covs + np.swapaxes(covs, 1, 2)), probability=0.95)
         ax.add_collection(LineCollection(list(ell), colors="tab:blue", linewidths=0.8, label="95% ellipses"))
-    pts = np.vstack([gt.xy, est.xy, odo.xy, lt, means.reshape(-1, 2)])
+    pts = np.vstack([gt.xy, est.xy, odo.xy, lt, means.reshape(-1, 2)])  # candidates may lie far out
     lo, hi = pts.min(axis=0) - 1.0, pts.max(axis=0) + 1.0
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
@@ -785,6 +832,8 @@ def consistency_task(task: dict[str, Any]) -> dict[str, Any]:
         "final_heading_error_deg",
         "landmark_rmse_m",
         "n_landmarks",
+        "landmark_rmse_all_m",
+        "n_landmarks_in_filter",
         "rejected_observations",
     )
     return {

@@ -36,7 +36,14 @@ __all__ = ["BearingOnlySlam", "LandmarkEstimate", "SlamResult", "SlamStats"]
 
 @dataclass(frozen=True)
 class LandmarkEstimate:
-    """One mapped landmark: world position ``mean_xy`` (2,) m, covariance ``cov`` (2, 2) m^2."""
+    """One landmark of the filter: world position ``mean_xy`` (2,) m, covariance ``cov`` (2, 2) m^2.
+
+    ``registered_t_s`` is when it entered the filter. ``registered`` says whether it is part of the
+    map: always for the delayed modes (they add a landmark only once registered); in the
+    inverse-depth mode once its position is known to the initialiser's ``register_std_m``
+    (:class:`~visnav.slam.initialization.InverseDepthInitializer`), else it is a candidate that only
+    corrects the robot.
+    """
 
     landmark_id: int
     mean_xy: FloatArray
@@ -44,6 +51,7 @@ class LandmarkEstimate:
     registered_t_s: float
     n_updates: int
     parametrisation: str  # "point" or "inverse-depth"
+    registered: bool = True
 
 
 @dataclass
@@ -113,9 +121,15 @@ class SlamResult:
     wall_time_s: float
     robot_extra: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
 
-    def landmark_arrays(self) -> tuple[NDArray[np.int64], FloatArray, FloatArray]:
-        """``(ids (L,), means (L, 2), covariances (L, 2, 2))`` sorted by id."""
-        ids = np.array(sorted(self.landmarks), dtype=np.int64)
+    def landmark_arrays(
+        self, *, registered_only: bool = False
+    ) -> tuple[NDArray[np.int64], FloatArray, FloatArray]:
+        """``(ids (L,), means (L, 2), covariances (L, 2, 2))`` sorted by id (only the registered ones
+        with ``registered_only``)."""
+        ids = np.array(
+            sorted(i for i, lm in self.landmarks.items() if lm.registered or not registered_only),
+            dtype=np.int64,
+        )
         means = np.array([self.landmarks[i].mean_xy for i in ids]).reshape(-1, 2)
         covs = np.array([self.landmarks[i].cov for i in ids]).reshape(-1, 2, 2)
         return ids, means, covs
@@ -262,12 +276,16 @@ class BearingOnlySlam:
         return "updated"
 
     def landmarks(self) -> dict[int, LandmarkEstimate]:
-        """The current map, every landmark as a point with its 2 x 2 covariance."""
+        """Every landmark of the filter as a point with its 2 x 2 covariance (``registered``: in the map)."""
+        registered_fn = getattr(self.initializer_, "registered", None)
+        registered = set(registered_fn(self.ekf_)) if callable(registered_fn) else set(self.ekf_.landmark_ids)
         out = {}
         for lid in self.ekf_.landmark_ids:
             mean, cov = landmark_point(self.ekf_, lid)
             kind = "point" if self.ekf_.landmark_mean(lid).shape[0] == 2 else "inverse-depth"
-            out[lid] = LandmarkEstimate(lid, mean, cov, self.registered_t_s_[lid], self.n_updates_[lid], kind)
+            out[lid] = LandmarkEstimate(
+                lid, mean, cov, self.registered_t_s_[lid], self.n_updates_[lid], kind, lid in registered
+            )
         return out
 
     # ------------------------------------------------------------------ whole logs

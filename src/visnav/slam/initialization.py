@@ -20,11 +20,14 @@ the state. Three strategies, one interface (configure in ``__init__``, act in :m
     Undelayed: the landmark enters the EKF on its first sighting as ``[x0, y0, phi, rho]`` (see
     :mod:`visnav.slam.models`) with exact cross-covariance, so every bearing -- including those the
     delayed modes spend on the particle filter -- corrects the robot too. It is converted to a 2-D
-    point when its depth is known to ``convert_depth_ratio``.
+    point when its depth is known to ``convert_depth_ratio``, and counts as registered (in the map)
+    once its position std falls under ``register_std_m`` (the paper's registration test, on the
+    filter's covariance instead of a particle cloud's).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
@@ -264,17 +267,30 @@ class InverseDepthInitializer:
     convert_depth_ratio : float or None, default=0.1
         Re-parametrise as a 2-D point once ``sigma_rho / rho`` (the relative depth uncertainty) is
         under this; ``None`` keeps inverse depth for good.
+    register_std_m : float or None, default=0.15
+        A landmark enters the filter on its first sighting (undelayed), but it counts as *registered*
+        -- part of the map that :meth:`registered` reports and that is evaluated -- only once the
+        square root of the largest eigenvalue of its point covariance falls under this, metres: the
+        paper's registration test (Section 4, the same 0.15 m as :class:`ParticleInitializer`),
+        applied to the filter's own covariance. Until then it is a *candidate*: its bearings correct
+        the robot, but its position is not claimed (a poster seen from one spot only, or head-on
+        with a few degrees of parallax, has a depth the bearings do not fix). Registration is
+        sticky (an EKF landmark's covariance never grows). ``None``: every landmark is registered.
     """
 
     rho_init: float = 0.25
     sigma_rho: float = 0.25
     convert_depth_ratio: float | None = 0.1
+    register_std_m: float | None = 0.15
+    _registered: set[int] = field(default_factory=set, init=False, repr=False)
 
     def __post_init__(self) -> None:
         check_positive("rho_init", self.rho_init)
         check_positive("sigma_rho", self.sigma_rho)
         if self.convert_depth_ratio is not None:
             check_positive("convert_depth_ratio", self.convert_depth_ratio)
+        if self.register_std_m is not None:
+            check_positive("register_std_m", self.register_std_m)
 
     @property
     def mode(self) -> str:
@@ -297,8 +313,21 @@ class InverseDepthInitializer:
         ekf.add_landmark(landmark_id, mean, P_ll, cross_cov=J_r @ P_rx)
         return "registered"
 
+    def registered(self, ekf: EKF) -> set[int]:
+        """Ids of the filter's landmarks that are registered (see ``register_std_m``)."""
+        if self.register_std_m is None:
+            return set(ekf.landmark_ids)
+        return {lid for lid in ekf.landmark_ids if lid in self._registered}
+
     def maintain(self, ekf: EKF, landmark_id: int) -> None:
-        """Convert a 4-D landmark to a 2-D point when its depth is known well enough (exact covariance)."""
+        """Register a landmark whose point is known to ``register_std_m``; convert a 4-D landmark to a
+        2-D point when its depth is known well enough (exact covariance)."""
+        if self.register_std_m is not None and landmark_id not in self._registered:
+            _, cov = landmark_point(ekf, landmark_id)
+            a, b, c = float(cov[0, 0]), 0.5 * float(cov[0, 1] + cov[1, 0]), float(cov[1, 1])
+            largest = 0.5 * (a + c) + math.hypot(0.5 * (a - c), b)  # 2 x 2 eigenvalue, closed form
+            if largest < self.register_std_m**2:
+                self._registered.add(landmark_id)
         if self.convert_depth_ratio is None:
             return
         lm = ekf.landmark_mean(landmark_id)

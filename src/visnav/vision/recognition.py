@@ -18,7 +18,10 @@ Pipeline, per frame (:meth:`ObjectRecognizer.detect`):
    deviation from the fit (:func:`centre_std_px`); **bearing** from the camera intrinsics
    (:meth:`~visnav.vision.camera_model.PinholeCamera.bearing_of_u`).
 5. Beyond the paper: an appearance check (normalised cross-correlation of the warped object image
-   with the frame) drops the few geometric false positives.
+   with the frame) drops the few geometric false positives; the database also holds horizontally
+   compressed views of each object (ASIFT's tilts, for posters seen obliquely); with many inliers the
+   centre comes from a homography over them (perspective); and SIFT's keypoints are corrected for
+   OpenCV's quarter-pixel up-scaling offset (see :class:`SiftExtractor`).
 """
 
 from __future__ import annotations
@@ -50,6 +53,9 @@ __all__ = [
 ]
 
 _FLANN_INDEX_KDTREE = 1
+#: OpenCV SIFT's legacy 2x up-scaling reports keypoints this far right of and below their true
+#: position, in pixels, at every octave (see :class:`SiftExtractor`).
+_LEGACY_UPSCALE_OFFSET_PX = 0.25
 
 
 def _check_grey(image: ArrayLike, what: str, shape: tuple[int, int] | None = None) -> NDArray[np.uint8]:
@@ -94,6 +100,15 @@ class SiftExtractor:
     edge_threshold : float, default=10.0
     sigma : float, default=1.6
         OpenCV's SIFT parameters (Lowe 2004 defaults).
+    precise_upscale : bool, default=False
+        OpenCV's ``enable_precise_upscale``. SIFT doubles the image for its first octave; the legacy
+        up-scaling (the default) reports every keypoint +0.25 px off in u and v (measured here by
+        mirroring an image: ``(x + x_mirrored - (W - 1)) / 2`` is 0.25 px at every octave, 0.00 with
+        the precise up-scaling). An offset common to the object and the frame does not cancel in the
+        affine: the mapped centre moves by ``0.25 (1 - scale)``, so small posters came out ~0.2 px to
+        the right. :meth:`extract` subtracts the 0.25 px. The legacy mode is kept as the default
+        because it finds more keypoints at fine scales: on a living-room lap (seed 0, 5 Hz) it
+        recognised 98/98 posters >= 40 px wide against 92/98 with the precise up-scaling.
     """
 
     def __init__(
@@ -104,8 +119,10 @@ class SiftExtractor:
         contrast_threshold: float = 0.04,
         edge_threshold: float = 10.0,
         sigma: float = 1.6,
+        precise_upscale: bool = False,
     ) -> None:
         self.upright = bool(upright)
+        self.precise_upscale = bool(precise_upscale)
         self.n_features = int(n_features)
         self.contrast_threshold = check_positive("contrast_threshold", contrast_threshold)
         self.edge_threshold = check_positive("edge_threshold", edge_threshold)
@@ -117,6 +134,7 @@ class SiftExtractor:
             contrastThreshold=self.contrast_threshold,
             edgeThreshold=self.edge_threshold,
             sigma=self.sigma,
+            enable_precise_upscale=self.precise_upscale,
         )
 
     def params(self) -> dict[str, float | int | bool]:
@@ -126,6 +144,7 @@ class SiftExtractor:
             "contrast_threshold": self.contrast_threshold,
             "edge_threshold": self.edge_threshold,
             "sigma": self.sigma,
+            "precise_upscale": self.precise_upscale,
         }
 
     def extract(self, image: ArrayLike) -> Features:
@@ -142,6 +161,8 @@ class SiftExtractor:
                 np.zeros((0, 2), np.float32), np.zeros(0, np.float32), np.zeros((0, 128), np.float32)
             )
         xy = np.array([k.pt for k in kps], dtype=np.float32).reshape(-1, 2)
+        if not self.precise_upscale:
+            xy -= np.float32(_LEGACY_UPSCALE_OFFSET_PX)
         size = np.array([k.size for k in kps], dtype=np.float32)
         return Features(xy, size, np.ascontiguousarray(desc, dtype=np.float32))
 
@@ -195,10 +216,21 @@ class ObjectDatabase:
         keypoints mapped back to the full-size image, so that objects seen much smaller than
         photographed still find descriptors of their size (SIFT's scale invariance degrades when an
         object spans only tens of pixels).
+    tilts : tuple of float, default=(1.0, 0.55)
+        Simulated views (the tilt step of ASIFT, Morel & Yu 2009, restricted to the one axis a yawing
+        robot sees): the image is also described compressed horizontally by each factor ``t``, as a
+        poster on a wall looks from ``arccos(t)`` off its normal (0.55: 57 degrees). Upright SIFT
+        descriptors are not affine invariant, so without this, posters seen 55-65 degrees off their
+        normal were never recognised in the living room. Measured on a 1-lap living-room run (seed 0,
+        5 Hz, precise up-scaling, recogniser ``neighbours`` 3 -> 6 so that the copies do not fill the
+        k-NN list): recall over posters >= 20 px wide 0.607 -> 0.675, false detections 0/332 -> 0/369;
+        with the current defaults 0.693 and 0/379 (0.585 and 2/320 before tilts, the keypoint offset
+        correction and the homography centre). Keypoints are mapped back to the full-size, untilted
+        image; ``view_`` records which tilt each came from (copies are not rivals in the ratio test).
     **sift_params
         ``n_features``, ``contrast_threshold`` (default here 0.012, a third of OpenCV's 0.04, so that
-        posters a few tens of pixels wide still give keypoints), ``edge_threshold``, ``sigma`` of
-        :class:`SiftExtractor`.
+        posters a few tens of pixels wide still give keypoints), ``edge_threshold``, ``sigma``,
+        ``precise_upscale`` of :class:`SiftExtractor`.
 
     Attributes
     ----------
@@ -207,23 +239,34 @@ class ObjectDatabase:
     keypoints_xy_ : ndarray of shape (N, 2), float32 -- all keypoints, in their object's image [px]
     descriptors_ : ndarray of shape (N, 128), float32
     owner_ : ndarray of shape (N,), int64 -- index into ``object_ids_`` of each keypoint
+    view_ : ndarray of shape (N,), int64 -- index into ``tilts`` of the simulated view each keypoint
+        was found in
     image_areas_px_ : ndarray of shape (L,) -- area of each object's image [px^2]
     images_ : list of L uint8 images -- the object images (for the appearance check of the recogniser)
     """
 
     def __init__(
-        self, *, upright: bool = True, scales: tuple[float, ...] = (1.0, 0.5, 0.25), **sift_params: float
+        self,
+        *,
+        upright: bool = True,
+        scales: tuple[float, ...] = (1.0, 0.5, 0.25),
+        tilts: tuple[float, ...] = (1.0, 0.55),
+        **sift_params: float,
     ) -> None:
         sift_params.setdefault("contrast_threshold", 0.012)
         self.extractor = SiftExtractor(upright=upright, **sift_params)  # type: ignore[arg-type]
         self.scales = tuple(float(check_positive("scales", s)) for s in scales)
         if not self.scales or max(self.scales) > 1.0:
             raise ConfigError(f"scales ({scales!r}) must be a non-empty tuple of numbers in (0, 1]")
+        self.tilts = tuple(float(check_positive("tilts", t)) for t in tilts)
+        if not self.tilts or max(self.tilts) > 1.0:
+            raise ConfigError(f"tilts ({tilts!r}) must be a non-empty tuple of numbers in (0, 1]")
         self.object_ids_ = np.zeros(0, np.int64)
         self.centres_px_ = np.zeros((0, 2))
         self.keypoints_xy_ = np.zeros((0, 2), np.float32)
         self.descriptors_ = np.zeros((0, 128), np.float32)
         self.owner_ = np.zeros(0, np.int64)
+        self.view_ = np.zeros(0, np.int64)
         self.image_areas_px_ = np.zeros(0)
         self.images_: list[NDArray[np.uint8]] = []
 
@@ -247,9 +290,13 @@ class ObjectDatabase:
         if c.shape != (2,) or not np.all(np.isfinite(c)):
             raise ConfigError(f"centre_px ({centre_px!r}) of object {oid} must be 2 finite numbers (x, y)")
         img = _check_grey(image, f"image of object {oid}")
-        xy, desc = [], []
-        for s in self.scales:
-            small = img if s == 1.0 else cv2.resize(img, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
+        xy, desc, view = [], [], []
+        for k, (t, s) in enumerate((t, s) for t in self.tilts for s in self.scales):
+            small = (
+                img
+                if s == 1.0 and t == 1.0
+                else cv2.resize(img, None, fx=s * t, fy=s, interpolation=cv2.INTER_AREA)
+            )
             if min(small.shape) < 16:
                 continue
             feats = self.extractor.extract(small)
@@ -257,14 +304,21 @@ class ObjectDatabase:
             ratio = np.array([img.shape[1] / small.shape[1], img.shape[0] / small.shape[0]], np.float32)
             xy.append((feats.xy + 0.5) * ratio - 0.5)
             desc.append(feats.descriptors)
+            view.append(np.full(len(feats), k // len(self.scales), np.int64))
         n = sum(len(d) for d in desc)
         if n < 3:
             raise ConfigError(f"image of object {oid} has {n} SIFT keypoints; at least 3 are needed")
-        self._append(oid, c, np.vstack(xy), np.vstack(desc), img)
+        self._append(oid, c, np.vstack(xy), np.vstack(desc), img, np.concatenate(view))
         return self
 
     def _append(
-        self, oid: int, centre: FloatArray, xy: NDArray, desc: NDArray, img: NDArray[np.uint8]
+        self,
+        oid: int,
+        centre: FloatArray,
+        xy: NDArray,
+        desc: NDArray,
+        img: NDArray[np.uint8],
+        view: NDArray[np.int64] | None = None,
     ) -> None:
         index = len(self)
         self.images_.append(img.copy())
@@ -274,6 +328,8 @@ class ObjectDatabase:
         self.keypoints_xy_ = np.vstack([self.keypoints_xy_, xy.astype(np.float32)])
         self.descriptors_ = np.vstack([self.descriptors_, desc.astype(np.float32)])
         self.owner_ = np.append(self.owner_, np.full(xy.shape[0], index, np.int64))
+        view = np.zeros(xy.shape[0], np.int64) if view is None else view
+        self.view_ = np.append(self.view_, view.astype(np.int64))
 
     def save(self, path: str | Path) -> Path:
         """Write the database to an ``.npz`` file (atomically)."""
@@ -285,9 +341,12 @@ class ObjectDatabase:
             keypoints_xy=self.keypoints_xy_,
             descriptors=self.descriptors_,
             owner=self.owner_,
+            view=self.view_,
             image_areas_px=self.image_areas_px_,
             **cast("dict[str, Any]", {f"image_{i}": im for i, im in enumerate(self.images_)}),
-            sift_params=np.array(repr({**self.extractor.params(), "scales": self.scales})),
+            sift_params=np.array(
+                repr({**self.extractor.params(), "scales": self.scales, "tilts": self.tilts})
+            ),
         )
         return atomic_write_bytes(path, buf.getvalue())
 
@@ -316,6 +375,7 @@ class ObjectDatabase:
         import ast
 
         params = ast.literal_eval(str(arrays["sift_params"]))
+        params.setdefault("tilts", (1.0,))  # files written before tilts existed hold frontal views only
         db = cls(**params)
         n = arrays["descriptors"].shape[0]
         if arrays["descriptors"].shape != (n, 128) or arrays["keypoints_xy"].shape != (n, 2):
@@ -325,6 +385,7 @@ class ObjectDatabase:
         db.keypoints_xy_ = arrays["keypoints_xy"].astype(np.float32)
         db.descriptors_ = arrays["descriptors"].astype(np.float32)
         db.owner_ = arrays["owner"].astype(np.int64)
+        db.view_ = arrays["view"].astype(np.int64) if "view" in arrays else np.zeros(n, np.int64)
         db.image_areas_px_ = arrays["image_areas_px"].astype(float).reshape(-1)
         if db.image_areas_px_.shape != db.object_ids_.shape or db.centres_px_.shape[0] != len(db):
             raise DataFormatError(p, "object_ids, centres_px and image_areas_px must have one row per object")
@@ -343,7 +404,8 @@ class Detection:
     Attributes
     ----------
     object_id : int
-    centre_px : ndarray of shape (2,) -- the stored centre mapped by ``affine``: ``(u, v)`` [px]
+    centre_px : ndarray of shape (2,) -- the stored centre mapped by ``affine`` (or, with at least
+        ``homography_min_inliers`` inliers, by the homography over them): ``(u, v)`` [px]
     bearing_rad : float -- bearing of ``centre_px`` in the camera frame, counter-clockwise (left)
         positive; equal to the robot-frame bearing for a camera on the axle looking forward
     n_inliers : int -- matches consistent with the affine within ``inlier_px``
@@ -484,7 +546,7 @@ class ObjectRecognizer:
         Randomised k-d trees in the FLANN forest.
     checks : int, default=32
         Leaves visited per query in best-bin-first order (more: exacter and slower).
-    neighbours : int, default=3
+    neighbours : int, default=6
         Extra nearest neighbours searched to find the nearest one of *another* object for the ratio
         test (see :meth:`match`).
     same_feature_px : float, default=6.0
@@ -500,6 +562,15 @@ class ObjectRecognizer:
         cross-correlation over the object's keypoint hull) at least this much. It rejects the false
         detections that survive the geometric test (a handful of consistent wrong matches). None: off;
         :meth:`detect_features` without an image skips it.
+    homography_min_inliers : int or None, default=16
+        Beyond the paper: with at least this many RANSAC inliers, the centre is mapped by a
+        least-squares homography over the affine's inliers instead (a flat poster seen in perspective
+        is a homography; the affine's centre is biased when the poster is seen obliquely), unless the
+        two differ by more than ``inlier_px``. 16 = twice the homography's 8 parameters. Measured on a
+        living-room lap (seed 0, 5 Hz, 379 detections): mean / rms error of the centre's u
+        0.083 / 0.359 px with the affine alone, 0.060 / 0.333 px with this; on the astronaut and coins
+        posters (seen 40-65 degrees off their normal) the mean bias fell from 0.27 and 0.30 px to 0.27
+        and 0.23 px (0.14 and 0.16 px with 8). None: the affine's centre (the paper's).
     random_state : int or numpy.random.Generator, default=0
         RANSAC randomness: an int seeds a fresh generator for every frame (the same frame always gives
         the same detections); a Generator is drawn from in turn. The FLANN forest is built after
@@ -518,11 +589,12 @@ class ObjectRecognizer:
         max_anisotropy: float = 8.0,
         trees: int = 4,
         checks: int = 32,
-        neighbours: int = 3,
+        neighbours: int = 6,
         same_feature_px: float = 6.0,
         max_centre_std_px: float = 1.5,
         min_ncc: float | None = 0.1,
         random_state: int | np.random.Generator = 0,
+        homography_min_inliers: int | None = 16,
     ) -> None:
         if not isinstance(database, ObjectDatabase):
             raise ConfigError(f"database must be an ObjectDatabase, got {type(database).__name__}")
@@ -544,6 +616,9 @@ class ObjectRecognizer:
         self.neighbours = int(check_positive("neighbours", neighbours))
         self.same_feature_px = check_positive("same_feature_px", same_feature_px)
         self.max_centre_std_px = check_positive("max_centre_std_px", max_centre_std_px)
+        if homography_min_inliers is not None and int(homography_min_inliers) < 4:
+            raise ConfigError(f"homography_min_inliers ({homography_min_inliers!r}) must be >= 4 or None")
+        self.homography_min_inliers = homography_min_inliers
         if min_ncc is not None and not (-1.0 <= min_ncc <= 1.0):
             raise ConfigError(f"min_ncc ({min_ncc!r}) must be in [-1, 1] or None")
         self.min_ncc = min_ncc
@@ -583,9 +658,12 @@ class ObjectRecognizer:
         train = np.array([[x.trainIdx for x in m] for m in rows], np.int64)  # (M, k)
         dist = np.array([[x.distance for x in m] for m in rows], np.float64)
         owner = self.database.owner_[train]
+        view = self.database.view_[train]
         xy = self.database.keypoints_xy_[train]  # (M, k, 2)
         far = ((xy - xy[:, :1]) ** 2).sum(axis=2) > self.same_feature_px**2
-        rival = (owner != owner[:, :1]) | far
+        # one object's features in another simulated tilt are copies, not rivals (their positions,
+        # mapped back from a compressed image, scatter by more than same_feature_px)
+        rival = (owner != owner[:, :1]) | (far & (view == view[:, :1]))
         rival[:, -1] = True  # fallback: the k-th distance
         second = dist[np.arange(len(rows)), np.argmax(rival, axis=1)]
         keep = dist[:, 0] < self.ratio * second
@@ -628,6 +706,8 @@ class ObjectRecognizer:
         c = self.database.centres_px_[obj]
         centre = affine[:, :2] @ c + affine[:, 2]
         std = centre_std_px(xy[mask], uv[mask], affine, c)
+        if self.homography_min_inliers is not None and n_in >= self.homography_min_inliers:
+            centre = self._homography_centre(xy[mask], uv[mask], c, centre)
         if not (np.all(np.isfinite(centre)) and std <= self.max_centre_std_px):
             return None
         n_match = int(mask.size)
@@ -642,6 +722,18 @@ class ObjectRecognizer:
             affine=affine,
             centre_std_px=std,
         )
+
+    def _homography_centre(self, xy: NDArray, uv: NDArray, c: FloatArray, centre: FloatArray) -> FloatArray:
+        """The centre mapped by a least-squares homography over the affine's inliers (a flat object in
+        perspective), if it stays within ``inlier_px`` of the affine's; else the affine's."""
+        H, _ = cv2.findHomography(xy.astype(np.float64), uv.astype(np.float64), 0)
+        if H is None or not np.all(np.isfinite(H)):
+            return centre
+        p = H @ np.array([c[0], c[1], 1.0])
+        if abs(p[2]) < 1e-12:
+            return centre
+        refined = p[:2] / p[2]
+        return refined if np.linalg.norm(refined - centre) <= self.inlier_px else centre
 
     def appearance_score(self, obj: int, affine: FloatArray, image: NDArray[np.uint8]) -> float:
         """Normalised cross-correlation of object ``obj`` (database index) warped by ``affine`` with
