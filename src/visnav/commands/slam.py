@@ -43,10 +43,17 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
                 "off for MRCLAM).",
             ),
         ] = None,
+        estimator: Annotated[
+            str,
+            typer.Option(
+                help="'ekf' (the paper's filter, with --init-mode) or 'smoother' (incremental smoothing "
+                "over keyframes and landmarks, visnav.slam.smoother).",
+            ),
+        ] = "ekf",
         seed: SeedOption = 0,
         out: OutOption = None,
     ) -> None:
-        """Bearing-only EKF SLAM (URAI 2006): trajectories, landmarks, grid, metrics, Fig. 8, report."""
+        """Bearing-only SLAM (URAI 2006 EKF, or smoothing): trajectories, landmarks, grid, metrics, Fig. 8."""
         from visnav.errors import ConfigError
         from visnav.eval import Report
         from visnav.io import run_folder
@@ -56,6 +63,14 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             raise ConfigError(f"--init-mode ({init_mode!r}) must be one of: {', '.join(INIT_MODES)}")
         if (world is None) == (dataset is None):
             raise ConfigError("give exactly one of --world living-room or --dataset mrclam")
+        if estimator not in ("ekf", "smoother"):
+            raise ConfigError(f"--estimator ({estimator!r}) must be one of: ekf, smoother")
+        if estimator == "smoother":
+            metrics, folder = _smoother(
+                world, dataset, robot, sequence, laps, bearings, camera_rate_hz, max_time, seed, out
+            )
+            print_summary(folder, {k: metrics[k] for k in SUMMARY_KEYS if k in metrics})
+            return
         if world is not None:
             if world != "living-room":
                 raise ConfigError(f"--world ({world!r}) must be: living-room")
@@ -98,17 +113,71 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
                     calibration=calibrate,
                 )
         report.write(folder / "report.html")
-        keys = (
-            "ate_rmse_m",
-            "ate_rmse_aligned_m",
-            "ate_rmse_odometry_m",
-            "final_heading_error_deg",
-            "landmark_rmse_m",
-            "landmark_rmse_aligned_m",
-            "n_landmarks",
-            "nees_mean",
-            "rejected_observations",
-            "realtime_factor",
-            "odometry_turn_scale",
-        )
-        print_summary(folder, {k: metrics[k] for k in keys if k in metrics})
+        print_summary(folder, {k: metrics[k] for k in SUMMARY_KEYS if k in metrics})
+
+
+SUMMARY_KEYS = (
+    "ate_rmse_m",
+    "ate_rmse_aligned_m",
+    "ate_rmse_online_m",
+    "ate_rmse_causal_m",
+    "ate_rmse_odometry_m",
+    "final_heading_error_deg",
+    "landmark_rmse_m",
+    "landmark_rmse_aligned_m",
+    "n_landmarks",
+    "n_landmarks_in_filter",
+    "landmark_rmse_all_m",
+    "nees_mean",
+    "rejected_observations",
+    "realtime_factor",
+    "odometry_turn_scale",
+)
+
+
+def _smoother(
+    world: str | None,
+    dataset: str | None,
+    robot: int,
+    sequence: Path | None,
+    laps: int,
+    bearings: str,
+    camera_rate_hz: float,
+    max_time: float | None,
+    seed: int,
+    out: Path | None,
+) -> tuple[dict, Path]:
+    """``--estimator smoother``: the run folder of :mod:`visnav.pipelines.slam_smoother`."""
+    from visnav.errors import ConfigError
+    from visnav.eval import Report
+    from visnav.io import run_folder
+
+    if world is not None:
+        if world != "living-room":
+            raise ConfigError(f"--world ({world!r}) must be: living-room")
+        if max_time is not None:
+            raise ConfigError("--max-time is not available for the living-room smoother (use --laps)")
+        from visnav.pipelines.slam_smoother import run_living_room_smoother
+
+        folder = run_folder(out, "slam-living-room-smoother")
+        report = Report(f"visnav slam: living room, {laps} laps, smoother")
+        with stages(total=4) as on_stage:
+            metrics = run_living_room_smoother(
+                folder, report, seed=seed, laps=laps, bearings=bearings, camera_rate_hz=camera_rate_hz,
+                on_stage=on_stage,
+            )
+    else:
+        if dataset != "mrclam":
+            raise ConfigError(f"--dataset ({dataset!r}) must be: mrclam")
+        from visnav.datasets import dataset_dir
+        from visnav.pipelines.slam_smoother import run_mrclam_smoother
+
+        folder_in = Path(sequence) if sequence is not None else dataset_dir("MRCLAM_Dataset6")
+        folder = run_folder(out, f"slam-mrclam-robot{robot}-smoother")
+        report = Report(f"visnav slam: MRCLAM {folder_in.name}, robot {robot}, smoother")
+        with stages(total=3) as on_stage:
+            metrics = run_mrclam_smoother(
+                folder, report, folder_in, robot, max_time_s=max_time, on_stage=on_stage
+            )
+    report.write(folder / "report.html")
+    return metrics, folder

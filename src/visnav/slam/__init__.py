@@ -5,6 +5,10 @@ the landmark initialisation strategies (``"paper"``, ``"consistent"``, ``"invers
 :mod:`visnav.slam.initialization`, the inverse-depth bearing model and the rate-based odometry noise
 in :mod:`visnav.slam.models` (with :class:`CalibratedOdometryModel`, odometry whose turn-rate
 (and optionally speed) scale is estimated online as extra robot states).
+
+:class:`BearingOnlySmoother` (:mod:`visnav.slam.smoother`) is the smoothing alternative: a factor graph
+of keyframe poses and landmarks with odometry and bearing factors (:mod:`visnav.slam.factors`), solved by
+Levenberg-Marquardt and re-solved as the data arrives.
 """
 
 from visnav.slam.ekf_slam import BearingOnlySlam, LandmarkEstimate, SlamResult, SlamStats
@@ -22,10 +26,12 @@ from visnav.slam.models import (
     RateOdometryModel,
     inverse_depth_to_point,
 )
+from visnav.slam.smoother import BearingOnlySmoother
 
 __all__ = [
     "INIT_MODES",
     "BearingOnlySlam",
+    "BearingOnlySmoother",
     "CalibratedOdometryModel",
     "InverseDepthBearingModel",
     "InverseDepthInitializer",

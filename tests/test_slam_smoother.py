@@ -1,0 +1,444 @@
+"""The bearing-only smoother (visnav.slam.smoother, visnav.slam.factors) and its MRCLAM / CLI wiring."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from visnav.errors import ConfigError
+from visnav.estimation import BearingModel, UnicycleModel, integrate_odometry
+from visnav.eval.metrics import ate
+from visnav.geometry import arc_step, relative, wrap_angle
+from visnav.sensors import OdometryLog
+from visnav.slam.factors import bearing_error, between_error, control_covariances, odometry_between_factors
+from visnav.slam.models import RateOdometryModel
+from visnav.slam.smoother import (
+    ArrowSolver,
+    BearingOnlySmoother,
+    block_tridiagonal_inverse_blocks,
+    robust_weights,
+)
+from visnav.trajectory import Trajectory
+
+START_COV = np.diag([1e-6, 1e-6, 1e-6])
+SIGMA = 0.01
+MOTION = RateOdometryModel(k_ds=0.05, k_dth=0.05, k_dth_ds=0.05, k_dt_v=0.005, k_dt_w=0.005)
+
+
+@dataclass
+class Problem:
+    truth: Trajectory
+    odometry: OdometryLog
+    t: np.ndarray
+    ids: np.ndarray
+    z: np.ndarray
+    landmarks: dict[int, np.ndarray]
+
+
+def make_problem(seed: int, duration_s: float = 60.0) -> Problem:
+    """A robot driving a loop among 8 landmarks; odometry with a 4 % turn bias and noise; bearings in a
+    +-60 degree field of view up to 8 m at 5 Hz, sigma 0.01 rad. All draws from one seeded Generator."""
+    rng = np.random.default_rng(seed)
+    dt = 0.05
+    t = np.arange(0.0, duration_s, dt)
+    v = np.full(t.size, 0.4)
+    w = 0.4 * np.sin(2 * np.pi * t / 30.0) + 0.15
+    poses = np.zeros((t.size, 3))
+    for i in range(1, t.size):
+        poses[i] = arc_step(poses[i - 1], v[i - 1] * dt, w[i - 1] * dt)
+    odo = OdometryLog(
+        t, v * (1 + 0.02 * rng.standard_normal(t.size)), w * 1.04 + 0.02 * rng.standard_normal(t.size)
+    )
+    ang = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    centre = poses[:, :2].mean(axis=0)
+    lms = {10 + j: centre + 4.0 * np.array([np.cos(a), np.sin(a)]) for j, a in enumerate(ang)}
+    ts, ids, zs = [], [], []
+    for i in range(0, t.size, 4):  # 5 Hz camera
+        for lid, p in lms.items():
+            d = p - poses[i, :2]
+            b = wrap_angle(np.arctan2(d[1], d[0]) - poses[i, 2])
+            if abs(b) < np.radians(60) and np.hypot(*d) < 8.0:
+                ts.append(t[i])
+                ids.append(lid)
+                zs.append(float(b + SIGMA * rng.standard_normal()))
+    return Problem(Trajectory(t, poses), odo, np.array(ts), np.array(ids), np.array(zs), lms)
+
+
+def smoother(**kw) -> BearingOnlySmoother:
+    kw.setdefault("bearing_sigma_rad", SIGMA)
+    return BearingOnlySmoother(motion=MOTION, **kw)
+
+
+@pytest.fixture(scope="module")
+def problem() -> Problem:
+    return make_problem(3)
+
+
+@pytest.fixture(scope="module")
+def solved(problem):
+    sm = smoother()
+    res = sm.run(
+        problem.odometry,
+        problem.t,
+        problem.ids,
+        problem.z,
+        start_pose=problem.truth.poses[0],
+        start_cov=START_COV,
+    )
+    return sm, res
+
+
+# ------------------------------------------------------------------------------------------ factors
+def numeric_jacobian(f, x, eps=1e-6):
+    cols = []
+    for i in range(x.size):
+        d = np.zeros_like(x)
+        d[i] = eps
+        cols.append((np.atleast_1d(f(x + d)) - np.atleast_1d(f(x - d))) / (2 * eps))
+    return np.column_stack(cols)
+
+
+def test_bearing_factor_matches_the_ekf_model_and_finite_differences(rng):
+    poses = np.column_stack([rng.uniform(-3, 3, 20), rng.uniform(-3, 3, 20), rng.uniform(-np.pi, np.pi, 20)])
+    points = rng.uniform(-6, 6, (20, 2))
+    z = rng.uniform(-1, 1, 20)
+    err, j_pose, j_point = bearing_error(poses, points, z)
+    model = BearingModel(sigma_rad=SIGMA)
+    for i in range(20):
+        h = model.predict(poses[i], points[i])[0]
+        assert err[i] == pytest.approx(float(wrap_angle(h - z[i])), abs=1e-12)
+        H_r, H_l = model.jacobians(poses[i], points[i])
+        np.testing.assert_allclose(j_pose[i], H_r[0], atol=1e-12)
+        np.testing.assert_allclose(j_point[i], H_l[0], atol=1e-12)
+
+        def f(x, i=i):
+            return bearing_error(x[None, :3], x[None, 3:], z[i : i + 1])[0]
+
+        num = numeric_jacobian(f, np.concatenate([poses[i], points[i]]))
+        np.testing.assert_allclose(num[0], np.concatenate([j_pose[i], j_point[i]]), atol=1e-6)
+
+
+def test_between_factor_jacobians_finite_differences(rng):
+    a = np.column_stack([rng.uniform(-3, 3, 10), rng.uniform(-3, 3, 10), rng.uniform(-3, 3, 10)])
+    b = a + rng.normal(0, 0.5, (10, 3))
+    z = relative(a, b) + rng.normal(0, 0.05, (10, 3))
+    err, j_a, j_b = between_error(a, b, z)
+    expect = relative(a, b) - z
+    expect[:, 2] = wrap_angle(expect[:, 2])
+    np.testing.assert_allclose(err, expect, atol=1e-12)
+    for k in range(10):
+        num_a = numeric_jacobian(
+            lambda x, k=k: between_error(x[None], b[k : k + 1], z[k : k + 1])[0][0], a[k]
+        )
+        num_b = numeric_jacobian(
+            lambda x, k=k: between_error(a[k : k + 1], x[None], z[k : k + 1])[0][0], b[k]
+        )
+        np.testing.assert_allclose(j_a[k], num_a, atol=1e-6)
+        np.testing.assert_allclose(j_b[k], num_b, atol=1e-6)
+
+
+def test_control_covariances_match_the_motion_model(rng):
+    v, w, dt = rng.uniform(-0.5, 0.5, 7), rng.uniform(-1, 1, 7), rng.uniform(0.01, 0.1, 7)
+    batch = control_covariances(MOTION, v, w, dt)
+    generic = control_covariances(UnicycleModel(sigma_v_mps=0.02), v, w, dt)
+    for i in range(7):
+        np.testing.assert_allclose(batch[i], MOTION.control_cov(np.array([v[i], w[i]]), dt[i]), rtol=1e-12)
+        np.testing.assert_allclose(
+            generic[i], UnicycleModel(sigma_v_mps=0.02).control_cov([v[i], w[i]], dt[i])
+        )
+
+
+def test_between_covariance_equals_the_ekf_prediction(rng):
+    """The closed-form segment covariance equals P' = F_x P F_x^T + F_u Q F_u^T run sample by sample."""
+    t = np.cumsum(np.r_[0.0, rng.uniform(0.01, 0.03, 120)])
+    odo = OdometryLog(t, rng.uniform(0.1, 0.5, t.size), rng.uniform(-1.0, 1.0, t.size))
+    nodes = np.array([t[0], t[40] + 0.004, t[-1]])
+    btw = odometry_between_factors(odo, nodes, MOTION, floor_sigmas=(1e-9, 1e-9, 1e-9))
+    dead = integrate_odometry(odo)
+    uni = UnicycleModel()
+    for k in range(2):
+        cut = np.union1d(t, nodes)
+        cut = cut[(cut >= nodes[k]) & (cut <= nodes[k + 1])]
+        x = dead.interpolate([nodes[k]]).poses[0]
+        P = np.zeros((3, 3))
+        for t_a, t_b in zip(cut[:-1], cut[1:], strict=True):
+            i = np.searchsorted(t, 0.5 * (t_a + t_b), side="right") - 1
+            u, h = np.array([odo.v_mps[i], odo.omega_radps[i]]), t_b - t_a
+            F_x, F_u = uni.jacobians(x, u, h)
+            P = F_x @ P @ F_x.T + F_u @ MOTION.control_cov(u, h) @ F_u.T
+            x = uni.predict(x, u, h)
+        th = dead.interpolate([nodes[k]]).poses[0, 2]
+        R = np.array([[np.cos(th), np.sin(th), 0], [-np.sin(th), np.cos(th), 0], [0, 0, 1]])
+        expect = R @ P @ R.T  # F_u to second order in dt against the exact arc: agree to 1e-4 of the scale
+        np.testing.assert_allclose(btw.cov[k], expect, rtol=1e-3, atol=1e-4 * np.abs(expect).max())
+        np.testing.assert_allclose(
+            btw.sqrt_info[k].T @ btw.sqrt_info[k], np.linalg.inv(btw.cov[k]), rtol=1e-6
+        )
+
+
+def test_block_tridiagonal_inverse_blocks_equal_the_dense_inverse(rng):
+    n, d = 6, 3
+    A = np.zeros((n * d, n * d))
+    for k in range(n):
+        M = rng.normal(size=(d, d))
+        A[k * d : (k + 1) * d, k * d : (k + 1) * d] = M @ M.T + 3 * np.eye(d)
+        if k < n - 1:
+            O = 0.3 * rng.normal(size=(d, d))
+            A[k * d : (k + 1) * d, (k + 1) * d : (k + 2) * d] = O
+            A[(k + 1) * d : (k + 2) * d, k * d : (k + 1) * d] = O.T
+    diag = np.array([A[k * d : (k + 1) * d, k * d : (k + 1) * d] for k in range(n)])
+    upper = np.array([A[k * d : (k + 1) * d, (k + 1) * d : (k + 2) * d] for k in range(n - 1)])
+    blocks = block_tridiagonal_inverse_blocks(diag, upper)
+    inv = np.linalg.inv(A)
+    for k in range(n):
+        np.testing.assert_allclose(blocks[k], inv[k * d : (k + 1) * d, k * d : (k + 1) * d], atol=1e-10)
+
+
+def test_arrow_solver_equals_a_dense_solve(solved, rng):
+    sm, _ = solved
+    g = sm.graph_
+    J, _, _ = sm._linearise(g.poses[: g.n_active], g.landmarks, g, sm.between_)
+    H = (J.T @ J).tocsr()
+    b = rng.normal(size=H.shape[0])
+    x = ArrowSolver(H, 3 * g.n_active).solve(b)
+    np.testing.assert_allclose(x, np.linalg.solve(H.toarray(), b), rtol=1e-6, atol=1e-9)
+
+
+def test_robust_weights():
+    r = np.array([0.0, 0.5, 1.0, 3.0, -10.0])
+    w, rho = robust_weights(r, "huber", 1.345)
+    np.testing.assert_allclose(w[:3], 1.0)
+    assert w[4] == pytest.approx(0.1345)
+    assert rho[4] == pytest.approx(1.345 * 10 - 0.5 * 1.345**2)
+    w_c, _ = robust_weights(r, "cauchy", 1.0)
+    assert w_c[4] == pytest.approx(1 / 101)
+
+
+# ------------------------------------------------------------------------------------------ estimator
+def test_smoother_beats_dead_reckoning_on_a_synthetic_loop(problem, solved):
+    sm, res = solved
+    truth = problem.truth.interpolate(res.trajectory.t_s)
+    dead = integrate_odometry(problem.odometry, problem.truth.poses[0])
+    e_est = ate(truth, res.trajectory, align=False).rmse_m
+    e_dead = ate(problem.truth.interpolate(dead.t_s), dead, align=False).rmse_m
+    assert e_dead > 0.5  # the turn bias makes the dead reckoning drift
+    assert e_est < 0.1 * e_dead
+    assert e_est < 0.1
+    online = ate(truth, sm.online_trajectory_, align=False).rmse_m
+    assert online < 0.5 * e_dead
+    causal = ate(truth, sm.causal_trajectory_, align=False).rmse_m
+    assert online <= causal < e_dead
+    assert len(res.landmarks) == 8
+    err = np.array([np.hypot(*(lm.mean_xy - problem.landmarks[i])) for i, lm in res.landmarks.items()])
+    assert np.sqrt(np.mean(err**2)) < 0.15
+    assert res.trajectory.t_s.shape == res.pose_covs.shape[:1]
+    assert np.all(np.linalg.eigvalsh(res.pose_covs) > 0)
+
+
+def test_covariances_are_the_blocks_of_the_inverse_information(solved):
+    """Schur complement + block-tridiagonal recursion == the dense inverse of J^T J at the solution."""
+    sm, res = solved
+    g = sm.graph_
+    J, _, _ = sm._linearise(g.poses[: g.n_active], g.landmarks, g, sm.between_)
+    cov = np.linalg.inv((J.T @ J).toarray())
+    n = g.n_active
+    for j, lid in enumerate(g.landmark_ids):
+        s = 3 * n + 2 * j
+        np.testing.assert_allclose(res.landmarks[lid].cov, cov[s : s + 2, s : s + 2], rtol=1e-6, atol=1e-12)
+    for k in (0, n // 3, n - 1):
+        np.testing.assert_allclose(
+            sm.node_covs_[k], cov[3 * k : 3 * k + 3, 3 * k : 3 * k + 3], rtol=1e-5, atol=1e-12
+        )
+
+
+def test_landmark_errors_are_consistent_with_their_covariances(problem, solved):
+    _, res = solved
+    d2 = [
+        float(e @ np.linalg.solve(lm.cov, e))
+        for i, lm in res.landmarks.items()
+        for e in [lm.mean_xy - problem.landmarks[i]]
+    ]
+    assert 0.1 < np.mean(d2) < 8.0  # 2 dof: 2 expected; loose, one seed
+
+
+def _relabelled(problem, when):
+    """Eight bearings of other landmarks in ``when`` reported as landmark 14 (wrong recognitions,
+    anywhere in the +-0.6 rad image, drawn from a seeded Generator)."""
+    rng = np.random.default_rng(7)
+    ids, z = problem.ids.copy(), problem.z.copy()
+    wrong = np.flatnonzero((ids != 14) & when(problem.t))[::5][:8]
+    ids[wrong] = 14
+    z[wrong] = rng.uniform(-0.6, 0.6, wrong.size)
+    return ids, z, wrong
+
+
+def _landmark_error(problem, ids, z, lid, **kw):
+    res = smoother(**kw).run(
+        problem.odometry, problem.t, ids, z, start_pose=problem.truth.poses[0], start_cov=START_COV
+    )
+    return float(np.hypot(*(res.landmarks[lid].mean_xy - problem.landmarks[lid]))), res
+
+
+def test_robust_loss_rejects_wrong_identities(problem):
+    """Wrong identities after the landmark is mapped: the Huber loss keeps it, least squares bends."""
+    ids, z, wrong = _relabelled(problem, lambda t: t > 30.0)
+    assert len(wrong) == 8
+    err_huber, res = _landmark_error(problem, ids, z, 14, loss="huber")
+    err_ls, _ = _landmark_error(problem, ids, z, 14, loss="linear")
+    assert res.stats.n_rejected_gate >= len(wrong)
+    assert err_huber < 0.1
+    assert err_ls > 1.5 * err_huber
+
+
+def test_initialisation_trims_wrong_identities(problem):
+    """Wrong identities in a landmark's buffer before it is mapped are trimmed from its triangulation."""
+    ids, z, wrong = _relabelled(problem, lambda t: t < 15.0)
+    err, res = _landmark_error(problem, ids, z, 14, loss="linear")
+    assert res.stats.n_rejected_init >= len(wrong)
+    assert err < 0.1
+
+
+def test_nan_bearing_is_a_counted_rejection(problem):
+    z = problem.z.copy()
+    z[[5, 50]] = np.nan
+    sm = smoother()
+    res = sm.run(
+        problem.odometry, problem.t, problem.ids, z, start_pose=problem.truth.poses[0], start_cov=START_COV
+    )
+    assert res.stats.n_rejected_invalid == 2
+    assert np.all(np.isfinite(res.trajectory.poses))
+    assert all(np.all(np.isfinite(lm.cov)) for lm in res.landmarks.values())
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"loss": "l2"}, "loss"),
+        ({"bearing_sigma_rad": -1.0}, "bearing_sigma_rad"),
+        ({"online_iterations": 1.5}, "online_iterations"),
+        ({"init_min_sightings": 1}, "init_min_sightings"),
+    ],
+)
+def test_bad_configuration_is_a_clear_error(kwargs, match):
+    with pytest.raises(ConfigError, match=match):
+        smoother(**kwargs)
+
+
+def test_corrupt_input_is_a_clear_error(problem):
+    sm = smoother()
+    kw = {"start_pose": problem.truth.poses[0], "start_cov": START_COV}
+    with pytest.raises(ConfigError, match="differ in length"):
+        sm.run(problem.odometry, problem.t, problem.ids[:-1], problem.z, **kw)
+    with pytest.raises(ConfigError, match="non-decreasing"):
+        sm.run(problem.odometry, problem.t[::-1], problem.ids, problem.z, **kw)
+    with pytest.raises(ConfigError, match="start pose"):
+        sm.run(
+            problem.odometry,
+            problem.t,
+            problem.ids,
+            problem.z,
+            start_pose=[0, np.nan, 0],
+            start_cov=START_COV,
+        )
+    with pytest.raises(ConfigError, match="positive definite"):
+        sm.run(
+            problem.odometry, problem.t, problem.ids, problem.z, start_pose=[0, 0, 0], start_cov=-START_COV
+        )
+
+
+def test_deterministic(problem, solved):
+    _, res = solved
+    again = smoother().run(
+        problem.odometry,
+        problem.t,
+        problem.ids,
+        problem.z,
+        start_pose=problem.truth.poses[0],
+        start_cov=START_COV,
+    )
+    np.testing.assert_array_equal(again.trajectory.poses, res.trajectory.poses)
+    for lid, lm in res.landmarks.items():
+        np.testing.assert_array_equal(again.landmarks[lid].mean_xy, lm.mean_xy)
+
+
+# ------------------------------------------------------------------------------------------ data and CLI
+def test_mrclam_short_slice(require_dataset):
+    from visnav.pipelines.slam_smoother import smoother_on_mrclam
+
+    folder = require_dataset("MRCLAM_Dataset6")
+    run = smoother_on_mrclam(folder, 3, max_time_s=150.0)
+    m = run.metrics
+    assert m["estimator"] == "smoother"
+    assert m["n_landmarks"] >= 4
+    assert m["ate_rmse_m"] < 0.6 * m["ate_rmse_odometry_m"]  # measured 0.20 against 0.70 dead reckoning
+    assert m["realtime_factor"] > 1.0
+    assert np.all(np.isfinite(run.result.trajectory.poses))
+
+
+def test_cli_smoother_writes_the_run_folder(require_dataset, tmp_path):
+    from visnav.cli import main
+
+    folder = require_dataset("MRCLAM_Dataset6")
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as exc:
+        main(
+            [
+                "slam",
+                "--dataset",
+                "mrclam",
+                "--sequence",
+                str(folder),
+                "--robot",
+                "2",
+                "--max-time",
+                "60",
+                "--estimator",
+                "smoother",
+                "--out",
+                str(out),
+            ]
+        )
+    assert exc.value.code == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    for key in (
+        "ate_rmse_m",
+        "ate_rmse_aligned_m",
+        "ate_rmse_odometry_m",
+        "final_heading_error_deg",
+        "landmark_rmse_m",
+        "n_landmarks",
+        "nees_mean",
+        "rejected_observations",
+        "update_us_median",
+        "realtime_factor",
+        "init_mode",
+        "ate_rmse_online_m",
+    ):
+        assert key in metrics, key
+    landmarks = json.loads((out / "landmarks.json").read_text())
+    assert all(np.shape(lm["cov_m2"]) == (2, 2) for lm in landmarks["landmarks"])
+    for name in ("trajectory_est.tum", "trajectory_gt.tum", "slam.png"):
+        assert (out / name).is_file()
+
+
+def test_cli_rejects_an_unknown_estimator(capsys):
+    from visnav.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["slam", "--dataset", "mrclam", "--estimator", "ukf"])
+    assert exc.value.code == 2
+    assert "--estimator" in capsys.readouterr().err
+
+
+def test_living_room_one_lap_geometry():
+    from visnav.pipelines.slam_smoother import smoother_on_living_room
+
+    _, run = smoother_on_living_room(seed=1, laps=1, bearings="geometry")
+    m = run.metrics
+    assert m["ate_rmse_m"] < 0.5 * m["ate_rmse_odometry_m"]
+    assert m["final_heading_error_deg"] < m["final_heading_error_odometry_deg"]
+    assert m["n_landmarks"] >= 6
+    assert m["realtime_factor"] <= m["realtime_factor_slam_only"]
