@@ -204,9 +204,9 @@ def _warp(
     img: NDArray[np.uint8], boxes: FloatArray, rng: np.random.Generator
 ) -> tuple[NDArray[np.uint8], FloatArray]:
     h, w = img.shape[:2]
-    src = np.float32([[0, 0], [w, 0], [w, h], [0, h]])
+    src = np.array([[0, 0], [w, 0], [w, h], [0, h]], dtype=np.float32)
     jit = rng.uniform(-0.06, 0.06, (4, 2)) * np.array([w, h])
-    dst = np.float32(src + jit)
+    dst = (src + jit).astype(np.float32)
     H = cv2.getPerspectiveTransform(src, dst)
     out = cv2.warpPerspective(img, H, (w, h), borderMode=cv2.BORDER_REFLECT)
     corners = np.stack([boxes[:, [0, 1]], boxes[:, [2, 1]], boxes[:, [2, 3]], boxes[:, [0, 3]]], axis=1)

@@ -546,7 +546,7 @@ class BearingOnlySmoother:
                 continue
             info = self._ray_information(poses, z, depths)
             if np.linalg.eigvalsh(info)[0] > 0:
-                out[lid] = (x, np.linalg.inv(info))
+                out[lid] = (x, np.asarray(np.linalg.inv(info), dtype=float))
         return out
 
     def _ray_information(self, poses: FloatArray, z: FloatArray, depths: FloatArray) -> FloatArray:
