@@ -35,6 +35,7 @@ bench: $(STAMP)
 evaluate: $(STAMP)
 	$(BIN)/python benchmarks/slam_mrclam.py
 	$(BIN)/python benchmarks/gtsam_mrclam.py
+	$(BIN)/python benchmarks/slam_smoother_mrclam.py --estimators smoother
 	$(BIN)/python benchmarks/slam_consistency.py
 	$(BIN)/python benchmarks/localize_montecarlo.py
 	$(BIN)/python benchmarks/teach_trials.py --trials 50
