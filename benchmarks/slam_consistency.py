@@ -11,6 +11,10 @@ delayed modes, the inverse-depth landmarks whose position std fell under 0.15 m)
     .venv/bin/python benchmarks/slam_consistency.py [--runs 50] [--modes paper,consistent,inverse-depth]
         [--scheduler ADDRESS] [--workers N] [--from-pixels]
 
+Modes: ``paper`` (particle cloud registered with Eq. 18-19, zero cross-covariance), ``consistent`` (the
+same cloud decides when; the landmark enters by exact EKF steps from pose clones, every buffered bearing
+re-used against the pose it was taken from: :mod:`visnav.slam.cloning`), ``inverse-depth`` (undelayed).
+
 ``--from-pixels`` renders and recognises every frame instead (the real pipeline; ~2.5 min of CPU per
 3-lap run on this machine, so 50 runs per mode want a Dask cluster: ``--scheduler``).
 """

@@ -279,8 +279,12 @@ class BearingOnlySlam:
         """Every landmark of the filter as a point with its 2 x 2 covariance (``registered``: in the map)."""
         registered_fn = getattr(self.initializer_, "registered", None)
         registered = set(registered_fn(self.ekf_)) if callable(registered_fn) else set(self.ekf_.landmark_ids)
+        auxiliary_fn = getattr(self.initializer_, "auxiliary_ids", None)  # state blocks that are no landmark
+        auxiliary = set(auxiliary_fn()) if callable(auxiliary_fn) else set()
         out = {}
         for lid in self.ekf_.landmark_ids:
+            if lid in auxiliary:
+                continue
             mean, cov = landmark_point(self.ekf_, lid)
             kind = "point" if self.ekf_.landmark_mean(lid).shape[0] == 2 else "inverse-depth"
             out[lid] = LandmarkEstimate(

@@ -11,11 +11,34 @@ the state. Three strategies, one interface (configure in ``__init__``, act in :m
     spread falls under ``register_std_m`` the landmark joins the EKF with their mean and
     covariance, Eq. 18, and **zero** cross-covariance to the robot, Eq. 19.
 ``"consistent"`` -- :class:`ParticleInitializer` with ``cross_covariance=True``
-    The same particle filter, but (a) a sample's likelihood also accounts for the robot's own pose
-    uncertainty (``sigma^2 + H_r P_rr H_r^T``), so the cloud does not collapse on a biased robot
-    estimate, and (b) registration composes the robot's uncertainty properly: the cloud is expressed
-    in the current robot frame and re-attached to the robot, ``l = t + R(theta) m_rel``, with
-    ``P_ll = G_r P_rr G_r^T + R P_rel R^T`` and cross-covariance ``G_r P_r,:`` instead of Eq. 19's zero.
+    The same particle filter decides *when* a landmark's depth is known and gives the linearisation
+    point, but the landmark enters the EKF by exact (linearised) Gaussian steps that use every
+    buffered bearing once, against the pose it was taken from (a delayed-state filter with
+    stochastic cloning, :mod:`visnav.slam.cloning`). Why: the particle weights treat the robot's
+    pose error as independent from bearing to bearing, while it is strongly time-correlated, so a
+    cloud can converge tight and wrong (on a head-on approach, 1-1.5 m off at a claimed 0.3 m std);
+    its moments cannot be trusted as a covariance, only as a starting point. The steps:
+
+    1. at the first sighting and at each later bearing the particle filter accepts (at most one per
+       ``clone_spacing_m`` / ``clone_spacing_rad`` of robot motion, at most ``max_clones``, older
+       ones thinned by marginalisation) the robot pose is cloned into the state with its exact
+       cross-covariance, and the bearing buffered with it;
+    2. at registration (the paper's test on the cloud), the landmark is formed from the newest clone
+       ``c_a`` (a copy of the current pose) and its bearing ``z_a`` in inverse depth,
+       ``l = [x_ca, y_ca, theta_ca + z_a, rho]`` with ``rho ~ N(rho_init, sigma_rho^2)``, a prior
+       independent of the data (Civera et al. 2008, the same as the ``"inverse-depth"`` mode), so
+       ``P_ll = J P_ca J^T + diag(0, 0, sigma^2, sigma_rho^2)`` and ``P_l,: = J P_ca,:``;
+    3. the other buffered bearings ``z_j`` update the EKF as bearings from clone ``c_j``, all
+       linearised at one point: the maximum a posteriori estimate of the landmark and the clones
+       given those bearings (iterated EKF, Gauss-Newton started from the cloud's mean), so the
+       cloud's (over-confident) moments serve only as a starting point; the bearings' information
+       reaches the current robot and the map through the clones' correlations, as an undelayed
+       filter would have had it;
+    4. the clones are marginalised out (dropped), and the landmark becomes a 2-D point once
+       ``sigma_rho / rho < convert_depth_ratio`` (at once or after later updates, exact covariance).
+
+    A landmark counts as registered (in the map) from the cloud's test on, as in the paper mode;
+    its reported covariance is the filter's, which stays honest where the cloud was tight and wrong.
 ``"inverse-depth"`` -- :class:`InverseDepthInitializer`
     Undelayed: the landmark enters the EKF on its first sighting as ``[x0, y0, phi, rho]`` (see
     :mod:`visnav.slam.models`) with exact cross-covariance, so every bearing -- including those the
@@ -36,8 +59,16 @@ from numpy.typing import NDArray
 
 from visnav.errors import ConfigError, check_positive
 from visnav.estimation import EKF, ParticleSet
-from visnav.geometry import rotation_matrix, wrap_angle
-from visnav.slam.models import inverse_depth_to_point
+from visnav.geometry import wrap_angle
+from visnav.slam.cloning import (
+    POSE_DIM,
+    CloneBearingModel,
+    append_clone,
+    batch_linearisation_point,
+    clone_poses,
+    replace_block,
+)
+from visnav.slam.models import InverseDepthBearingModel, inverse_depth_to_point
 
 FloatArray = NDArray[np.float64]
 
@@ -96,6 +127,18 @@ class _Cloud:
     particles: ParticleSet
     n_observations: int = 1
     consecutive_rejections: int = 0
+    # consistent mode: the bearings buffered with a clone of the pose they were taken from
+    bearings: list[float] = field(default_factory=list)
+    last_clone: FloatArray | None = None
+
+
+# state ids of the clone blocks of pending landmarks (kept apart from object ids, which are >= 0)
+_CLONE_ID_BASE = -(1 << 40)
+
+
+def clone_group_id(landmark_id: int) -> int:
+    """The EKF block id of the pose clones of a pending landmark (consistent mode)."""
+    return _CLONE_ID_BASE - int(landmark_id)
 
 
 @dataclass(kw_only=True)
@@ -116,7 +159,8 @@ class ParticleInitializer:
     min_observations : int, default=3
         Bearings needed (first sighting included) before a landmark may be registered.
     cross_covariance : bool, default=False
-        False: Eq. 19 (the ``"paper"`` mode). True: the ``"consistent"`` mode (module docstring).
+        False: Eq. 19 (the ``"paper"`` mode). True: the ``"consistent"`` mode (module docstring):
+        cloned poses, the buffered bearings re-used, exact cross-covariance.
     sigma_scale : float, default=1.0
         The particle filter's bearing spread is ``sigma_scale * sigma_rad``.
     resample_ess_fraction : float, default=0.5
@@ -128,6 +172,19 @@ class ParticleInitializer:
         A bearing farther than this many sigmas from every sample is rejected as a wrong recognition
         (counted); after ``restart_after`` such rejections in a row the cloud is re-seeded on the ray.
     restart_after : int, default=3
+    rho_init, sigma_rho : float, default=0.25, 0.25
+        Consistent mode: the inverse-depth prior of a registered landmark, 1/m (as
+        :class:`InverseDepthInitializer`).
+    clone_spacing_m, clone_spacing_rad : float, default=0.05, 0.05
+        Consistent mode: a later bearing is buffered (its pose cloned) only once the robot has moved
+        this far or turned this much since the last clone of that landmark (others are left out,
+        which is consistent: unused data).
+    max_clones : int, default=16
+        Consistent mode: clones per pending landmark; when exceeded, every second one after the first
+        is marginalised out.
+    convert_depth_ratio : float, default=0.1
+        Consistent mode: a landmark held in inverse depth becomes a point once ``sigma_rho / rho`` is
+        under this.
     """
 
     n_particles: int = 1000
@@ -141,6 +198,12 @@ class ParticleInitializer:
     roughening: float = 0.2
     gate_sigmas: float = 4.0
     restart_after: int = 3
+    rho_init: float = 0.25
+    sigma_rho: float = 0.25
+    clone_spacing_m: float = 0.05
+    clone_spacing_rad: float = 0.05
+    max_clones: int = 16
+    convert_depth_ratio: float = 0.1
     _clouds: dict[int, _Cloud] = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -161,6 +224,12 @@ class ParticleInitializer:
             raise ConfigError(f"resample_ess_fraction ({self.resample_ess_fraction}) must be in (0, 1]")
         if self.min_observations < 1 or self.restart_after < 1:
             raise ConfigError("min_observations and restart_after must be >= 1")
+        for name in ("rho_init", "sigma_rho", "convert_depth_ratio"):
+            check_positive(name, getattr(self, name))
+        if self.clone_spacing_m < 0 or self.clone_spacing_rad < 0:
+            raise ConfigError("clone_spacing_m and clone_spacing_rad must be >= 0")
+        if isinstance(self.max_clones, bool) or not isinstance(self.max_clones, int) or self.max_clones < 2:
+            raise ConfigError(f"max_clones ({self.max_clones!r}) must be an integer >= 2")
 
     @property
     def mode(self) -> str:
@@ -173,8 +242,14 @@ class ParticleInitializer:
         """The samples of a pending landmark, shape (N, 2) (for figures like the paper's Fig. 8d)."""
         return self._clouds[landmark_id].particles.states.copy()
 
+    def auxiliary_ids(self) -> set[int]:
+        """EKF blocks that are not landmarks: the pose clones of pending landmarks (consistent mode)."""
+        return {clone_group_id(lid) for lid in self._clouds} if self.cross_covariance else set()
+
     def maintain(self, ekf: EKF, landmark_id: int) -> None:
-        return None
+        """Consistent mode: turn an inverse-depth landmark into a point once its depth is known."""
+        if self.cross_covariance:
+            _maybe_convert(ekf, landmark_id, self.convert_depth_ratio)
 
     def observe(
         self, ekf: EKF, landmark_id: int, bearing_rad: float, sigma_rad: float, rng: np.random.Generator
@@ -182,7 +257,7 @@ class ParticleInitializer:
         robot = ekf.robot_mean[:3]
         cloud = self._clouds.get(landmark_id)
         if cloud is None:
-            self._clouds[landmark_id] = _Cloud(self._seed(robot, bearing_rad, sigma_rad, rng))
+            self._start(ekf, landmark_id, robot, bearing_rad, sigma_rad, rng)
             return "pending"
         sigma2 = self._sigma2(ekf, cloud.particles.states, sigma_rad)
         pred = np.arctan2(cloud.particles.states[:, 1] - robot[1], cloud.particles.states[:, 0] - robot[0])
@@ -190,7 +265,7 @@ class ParticleInitializer:
         if e2.min() > self.gate_sigmas**2:
             cloud.consecutive_rejections += 1
             if cloud.consecutive_rejections >= self.restart_after:
-                self._clouds[landmark_id] = _Cloud(self._seed(robot, bearing_rad, sigma_rad, rng))
+                self._start(ekf, landmark_id, robot, bearing_rad, sigma_rad, rng)
             return "rejected"
         cloud.consecutive_rejections = 0
         cloud.n_observations += 1
@@ -198,11 +273,17 @@ class ParticleInitializer:
         if cloud.particles.effective_sample_size() < self.resample_ess_fraction * self.n_particles:
             self._resample(cloud.particles, rng)
         mean, cov = cloud.particles.mean(), cloud.particles.covariance()
-        if cloud.n_observations < self.min_observations:
+        ready = cloud.n_observations >= self.min_observations and (
+            np.sqrt(max(np.linalg.eigvalsh(cov)[-1], 0.0)) < self.register_std_m
+        )
+        if self.cross_covariance:
+            self._buffer(ekf, landmark_id, cloud, robot, bearing_rad, force=ready)
+        if not ready:
             return "pending"
-        if np.sqrt(max(np.linalg.eigvalsh(cov)[-1], 0.0)) >= self.register_std_m:
-            return "pending"
-        self._register(ekf, landmark_id, cloud.particles, mean, cov)
+        if self.cross_covariance:
+            self._register_cloned(ekf, landmark_id, cloud, mean, sigma_rad)
+        else:  # Eq. 18-19: the samples' moments, no correlation with the robot
+            ekf.add_landmark(landmark_id, mean, cov)
         del self._clouds[landmark_id]
         return "registered"
 
@@ -233,23 +314,88 @@ class ParticleInitializer:
         jitter = self.roughening * extent * len(particles) ** -0.5
         particles.states = particles.states + rng.standard_normal(particles.states.shape) * jitter
 
-    def _register(
-        self, ekf: EKF, landmark_id: int, particles: ParticleSet, mean: FloatArray, cov: FloatArray
+    # -- consistent mode: clones of the poses of the buffered bearings
+    def _start(
+        self,
+        ekf: EKF,
+        landmark_id: int,
+        robot: FloatArray,
+        bearing_rad: float,
+        sigma_rad: float,
+        rng: np.random.Generator,
     ) -> None:
-        if not self.cross_covariance:  # Eq. 18-19: the samples' moments, no correlation with the robot
-            ekf.add_landmark(landmark_id, mean, cov)
+        """A new cloud on the ray (and, consistent mode, a fresh clone of the pose with the bearing)."""
+        cloud = _Cloud(self._seed(robot, bearing_rad, sigma_rad, rng))
+        self._clouds[landmark_id] = cloud
+        if not self.cross_covariance:
             return
-        robot, P_rr, P_rx = pose_block(ekf)
-        R = rotation_matrix(float(robot[2]))
-        rel = (particles.states - robot[:2]) @ R  # samples in the current robot frame, (N, 2)
-        w = particles.weights
-        m_rel = w @ rel
-        d = rel - m_rel
-        P_rel = (d * w[:, None]).T @ d
-        lm = robot[:2] + R @ m_rel
-        G_r = np.array([[1.0, 0.0, -(lm[1] - robot[1])], [0.0, 1.0, lm[0] - robot[0]]])
-        P_ll = G_r @ P_rr @ G_r.T + R @ P_rel @ R.T
-        ekf.add_landmark(landmark_id, lm, P_ll, cross_cov=G_r @ P_rx)
+        gid = clone_group_id(landmark_id)
+        if ekf.has_landmark(gid):  # a restart: the old clones are marginalised out
+            ekf.remove_landmark(gid)
+        self._buffer(ekf, landmark_id, cloud, robot, bearing_rad, force=True)
+
+    def _buffer(
+        self, ekf: EKF, landmark_id: int, cloud: _Cloud, robot: FloatArray, bearing_rad: float, *, force: bool
+    ) -> None:
+        """Clone the current pose and keep the bearing with it (spacing and cap: class docstring)."""
+        if not force and cloud.last_clone is not None:
+            moved = math.hypot(robot[0] - cloud.last_clone[0], robot[1] - cloud.last_clone[1])
+            turned = abs(math.remainder(robot[2] - cloud.last_clone[2], 2 * math.pi))
+            if moved < self.clone_spacing_m and turned < self.clone_spacing_rad:
+                return
+        gid = clone_group_id(landmark_id)
+        append_clone(ekf, gid)
+        cloud.bearings.append(float(bearing_rad))
+        cloud.last_clone = robot.copy()
+        m = len(cloud.bearings)
+        if m > self.max_clones:  # marginalise every second clone after the first; keep the newest
+            keep = sorted({0, *range(1, m, 2), m - 1})
+            start, _ = ekf.landmark_slot(gid)
+            rows = np.concatenate([start + POSE_DIM * i + np.arange(POSE_DIM) for i in keep])
+            replace_block(ekf, gid, gid, rows, np.eye(rows.size))
+            cloud.bearings = [cloud.bearings[i] for i in keep]
+
+    def _register_cloned(
+        self, ekf: EKF, landmark_id: int, cloud: _Cloud, cloud_mean: FloatArray, sigma_rad: float
+    ) -> None:
+        """Steps 2-4 of the consistent mode (module docstring)."""
+        gid = clone_group_id(landmark_id)
+        clones = clone_poses(ekf, gid)  # (m, 3)
+        z = np.asarray(cloud.bearings)
+        m = z.size
+        model = InverseDepthBearingModel(sigma_rad=sigma_rad)
+        start, k = ekf.landmark_slot(gid)
+        rows = np.arange(start, start + k)
+        a = m - 1  # the anchor: the newest clone, a copy of the current pose
+        # b = [l, c_0..c_m-1] with l = [x_ca, y_ca, theta_ca + z_a, rho]: Step 2
+        J = np.zeros((4 + k, k))
+        J[:3, 3 * a : 3 * a + 3] = np.eye(3)
+        J[4:, :] = np.eye(k)
+        offset = np.zeros(4 + k)
+        offset[2], offset[3] = z[a], self.rho_init
+        noise = np.zeros((4 + k, 4 + k))
+        noise[2, 2], noise[3, 3] = sigma_rad**2, self.sigma_rho**2
+        replace_block(ekf, gid, gid, rows, J, offset, noise)
+        b0 = ekf.landmark_mean(gid)
+        b_init = b0.copy()  # the first iterate: the cloud's direction and depth from the anchor
+        d = cloud_mean - clones[a, :2]
+        b_init[2:4] = math.atan2(d[1], d[0]), 1.0 / max(math.hypot(d[0], d[1]), 1e-3)
+        others = np.delete(np.arange(m), a)  # every other buffered bearing
+        b_lin = batch_linearisation_point(model, b0, ekf.landmark_cov(gid), b_init, z[others], others)
+        for j in others:  # Step 3
+            ekf.update([z[j]], CloneBearingModel(model, b_lin, int(j)), gid)
+        start, _ = ekf.landmark_slot(gid)
+        replace_block(ekf, gid, landmark_id, np.arange(start, start + 4), np.eye(4))  # Step 4
+        _maybe_convert(ekf, landmark_id, self.convert_depth_ratio)
+
+
+def _maybe_convert(ekf: EKF, landmark_id: int, ratio: float) -> None:
+    """Convert an inverse-depth landmark to a point once ``sigma_rho / rho < ratio``."""
+    lm = ekf.landmark_mean(landmark_id)
+    if lm.shape[0] != 4 or lm[3] <= 0:
+        return
+    if np.sqrt(ekf.landmark_cov(landmark_id)[3, 3]) / lm[3] < ratio:
+        convert_to_point(ekf, landmark_id)
 
 
 # ---------------------------------------------------------------------------------------- inverse depth
