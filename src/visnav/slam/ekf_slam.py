@@ -65,6 +65,7 @@ class SlamStats:
     n_rejected_init: int = 0  # inconsistent with a pending landmark's particles
     n_outside_odometry: int = 0  # time stamps outside the odometry span
     n_registered: int = 0
+    n_reseeded: int = 0  # landmarks removed after repeated gate failures, then started afresh
     update_us: list[float] = field(default_factory=list)
     nis: list[float] = field(default_factory=list)
 
@@ -84,6 +85,7 @@ class SlamStats:
             "n_rejected_init": self.n_rejected_init,
             "n_outside_odometry": self.n_outside_odometry,
             "n_registered": self.n_registered,
+            "n_reseeded": self.n_reseeded,
             "update_us_median": float(np.median(upd)) if upd.size else 0.0,
             "nis_mean": float(nis.mean()) if nis.size else 0.0,
         }
@@ -268,6 +270,10 @@ class BearingOnlySlam:
         stats.update_us.append((time.perf_counter() - t0) * 1e6)
         if not result.accepted:
             stats.n_rejected_gate += 1
+            if self.initializer_.gated(ekf, lid):
+                stats.n_reseeded += 1
+                self.registered_t_s_.pop(lid, None)
+                self.n_updates_.pop(lid, None)
             return "rejected"
         stats.n_updates += 1
         stats.nis.append(result.nis)

@@ -102,6 +102,11 @@ class LandmarkInitializer(Protocol):
         """Called after each accepted EKF update of ``landmark_id`` (e.g. re-parametrise it)."""
         ...
 
+    def gated(self, ekf: EKF, landmark_id: int) -> bool:
+        """Called when a bearing to ``landmark_id`` fails the NIS gate; True if the strategy removed the
+        landmark from ``ekf`` (it is then initialised afresh from its next bearing)."""
+        ...
+
     def pending(self) -> dict[int, tuple[FloatArray, FloatArray]]:
         """Landmarks not (yet) in the EKF: id -> (mean (2,), covariance (2, 2))."""
         ...
@@ -250,6 +255,10 @@ class ParticleInitializer:
         """Consistent mode: turn an inverse-depth landmark into a point once its depth is known."""
         if self.cross_covariance:
             _maybe_convert(ekf, landmark_id, self.convert_depth_ratio)
+
+    def gated(self, ekf: EKF, landmark_id: int) -> bool:
+        """Registered landmarks are kept: the particle cloud already re-seeds before registration."""
+        return False
 
     def observe(
         self, ekf: EKF, landmark_id: int, bearing_rad: float, sigma_rad: float, rng: np.random.Generator
@@ -422,13 +431,20 @@ class InverseDepthInitializer:
         the robot, but its position is not claimed (a poster seen from one spot only, or head-on
         with a few degrees of parallax, has a depth the bearings do not fix). Registration is
         sticky (an EKF landmark's covariance never grows). ``None``: every landmark is registered.
+    reseed_after : int or None, default=5
+        A landmark whose last ``reseed_after`` bearings all failed the NIS gate is taken to be wrong
+        (typically started from a false recognition, then made confident by it) and is removed from
+        the filter (marginalised out); its next bearing starts it afresh. The particle modes do the
+        same to a pending cloud (``ParticleInitializer.restart_after``). ``None``: never.
     """
 
     rho_init: float = 0.25
     sigma_rho: float = 0.25
     convert_depth_ratio: float | None = 0.1
     register_std_m: float | None = 0.15
+    reseed_after: int | None = 5
     _registered: set[int] = field(default_factory=set, init=False, repr=False)
+    _gated_in_a_row: dict[int, int] = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self) -> None:
         check_positive("rho_init", self.rho_init)
@@ -437,10 +453,25 @@ class InverseDepthInitializer:
             check_positive("convert_depth_ratio", self.convert_depth_ratio)
         if self.register_std_m is not None:
             check_positive("register_std_m", self.register_std_m)
+        if self.reseed_after is not None and self.reseed_after < 1:
+            raise ConfigError(f"reseed_after must be >= 1 or None, got {self.reseed_after}")
 
     @property
     def mode(self) -> str:
         return "inverse-depth"
+
+    def gated(self, ekf: EKF, landmark_id: int) -> bool:
+        """Count a gated bearing; after ``reseed_after`` in a row, remove the landmark (see above)."""
+        if self.reseed_after is None:
+            return False
+        count = self._gated_in_a_row.get(landmark_id, 0) + 1
+        if count < self.reseed_after:
+            self._gated_in_a_row[landmark_id] = count
+            return False
+        ekf.remove_landmark(landmark_id)
+        self._gated_in_a_row.pop(landmark_id, None)
+        self._registered.discard(landmark_id)
+        return True
 
     def pending(self) -> dict[int, tuple[FloatArray, FloatArray]]:
         return {}
@@ -468,6 +499,7 @@ class InverseDepthInitializer:
     def maintain(self, ekf: EKF, landmark_id: int) -> None:
         """Register a landmark whose point is known to ``register_std_m``; convert a 4-D landmark to a
         2-D point when its depth is known well enough (exact covariance)."""
+        self._gated_in_a_row.pop(landmark_id, None)
         if self.register_std_m is not None and landmark_id not in self._registered:
             _, cov = landmark_point(ekf, landmark_id)
             a, b, c = float(cov[0, 0]), 0.5 * float(cov[0, 1] + cov[1, 0]), float(cov[1, 1])
