@@ -212,6 +212,32 @@ def test_nan_and_outlier_bearings_are_counted_rejections(rng):
     assert np.all(np.isfinite(slam.ekf_.P))
 
 
+def test_a_landmark_gated_out_repeatedly_is_started_afresh(rng):
+    """A landmark made confident at a wrong place is removed after ``reseed_after`` gated bearings in a
+    row, then re-initialised from the next bearing; fewer failures in a row keep it."""
+    lm = np.array([2.0, 0.6])
+    slam = BearingOnlySlam(bearing_sigma_rad=0.01, init_mode="inverse-depth").reset(
+        [0, 0, 0], np.eye(3) * 1e-6
+    )
+    x = np.zeros(3)
+    for _ in range(6):
+        slam.observe(1, float(np.arctan2(lm[1] - x[1], lm[0] - x[0]) - x[2]), rng)
+        slam.predict(0.0, 0.3, 0.5)
+        slam.predict(0.2, 0.0, 0.5)
+        x = arc_step(arc_step(x, 0.0, 0.15), 0.1, 0.0)
+    wrong = float(wrap_angle(np.arctan2(lm[1] - x[1], lm[0] - x[0]) - x[2] + 1.5))
+    reseed_after = slam.initializer_.reseed_after
+    assert reseed_after == 5
+    for _ in range(reseed_after - 1):
+        assert slam.observe(1, wrong, rng) == "rejected"
+    assert slam.ekf_.has_landmark(1) and slam.stats_.n_reseeded == 0
+    assert slam.observe(1, wrong, rng) == "rejected"
+    assert not slam.ekf_.has_landmark(1) and slam.stats_.n_reseeded == 1
+    assert slam.observe(1, wrong, rng) == "registered"  # started afresh on the new ray
+    assert slam.ekf_.has_landmark(1) and 1 in slam.n_updates_
+    assert np.all(np.isfinite(slam.ekf_.P))
+
+
 def test_particle_mode_rejects_bearings_inconsistent_with_the_cloud(rng):
     slam = BearingOnlySlam(bearing_sigma_rad=0.01, init_mode="paper").reset([0, 0, 0], np.eye(3) * 1e-6)
     assert slam.observe(4, 0.2, rng) == "pending"
