@@ -76,6 +76,8 @@ __all__ = [
     "MRCLAM_DEFAULTS",
     "SlamRun",
     "demo_section",
+    "delayed_odometry",
+    "map_only_metrics",
     "geometric_bearings",
     "pixel_bearings",
     "run_living_room_slam",
@@ -677,7 +679,7 @@ def slam_on_mrclam(
     opts = dict(slam_options or {})
     delay = float(opts.pop("command_delay_s", MRCLAM_DEFAULTS["command_delay_s"]))
     if delay:  # commanded velocities take effect ~delay later
-        odo = _delayed(odo, delay)
+        odo = delayed_odometry(odo, delay)
     v_scale, w_scale = opts.pop("odometry_scale", MRCLAM_DEFAULTS["odometry_scale"])
     if (v_scale, w_scale) != (1.0, 1.0):
         odo = OdometryLog(odo.t_s, v_scale * odo.v_mps, w_scale * odo.omega_radps)
@@ -699,7 +701,7 @@ def slam_on_mrclam(
         metrics = evaluate_slam(result, truth, odom_traj, lm_true)
     else:
         truth = result.trajectory
-        metrics = _map_only_metrics(result, lm_true)
+        metrics = map_only_metrics(result, lm_true)
     metrics["realtime_factor"] = float(result.trajectory.duration_s / max(result.wall_time_s, 1e-9))
     metrics["sequence"] = {
         "folder": str(sequence_dir),
@@ -711,7 +713,7 @@ def slam_on_mrclam(
     return SlamRun(result, truth, odom_traj, lm_true, metrics, {})
 
 
-def _delayed(odo: OdometryLog, delay_s: float) -> OdometryLog:
+def delayed_odometry(odo: OdometryLog, delay_s: float) -> OdometryLog:
     """The command log as executed ``delay_s`` later: same first time stamp (standing still until the
     first command arrives), every command held from ``t + delay_s``; the span is unchanged."""
     t = odo.t_s
@@ -724,7 +726,7 @@ def _delayed(odo: OdometryLog, delay_s: float) -> OdometryLog:
     return OdometryLog(t_new[ok], v[ok], w[ok])
 
 
-def _map_only_metrics(result: SlamResult, landmarks_true: dict[int, FloatArray]) -> dict[str, Any]:
+def map_only_metrics(result: SlamResult, landmarks_true: dict[int, FloatArray]) -> dict[str, Any]:
     """Without robot ground truth: the landmark map against the surveyed landmarks after an SE(2) fit
     (the start pose is unknown, so the map frame is arbitrary)."""
     from visnav.eval import align_se2

@@ -36,9 +36,9 @@ from visnav.pipelines.slam import (
     LIVING_ROOM_DEFAULTS,
     MRCLAM_DEFAULTS,
     SlamRun,
-    _delayed,
-    _map_only_metrics,
+    delayed_odometry,
     evaluate_slam,
+    map_only_metrics,
     write_slam_folder,
 )
 from visnav.sensors import OdometryLog
@@ -97,7 +97,7 @@ def smooth_log(
         metrics["ate_rmse_causal_m"] = ate(truth.interpolate(causal.t_s), causal, align=False).rmse_m
     else:
         truth_at = result.trajectory
-        metrics = _map_only_metrics(result, lm_true)
+        metrics = map_only_metrics(result, lm_true)
     duration = float(odometry.t_s[-1] - odometry.t_s[0])
     metrics["estimator"] = "smoother"
     metrics["realtime_factor"] = duration / max(result.wall_time_s, 1e-9)
@@ -150,7 +150,7 @@ def smoother_on_mrclam(
     odo, meas = seq.odometry, seq.landmark_measurements
     delay = float(MRCLAM_DEFAULTS["command_delay_s"])
     if delay:
-        odo = _delayed(odo, delay)
+        odo = delayed_odometry(odo, delay)
     if max_time_s is not None:
         keep = odo.t_s <= odo.t_s[0] + max_time_s
         odo = OdometryLog(odo.t_s[keep], odo.v_mps[keep], odo.omega_radps[keep])
