@@ -150,7 +150,9 @@ def test_grid_command_bad_input(tmp_path, capsys):
     with pytest.raises(SystemExit) as info:
         main(["grid", "--carmen", str(log), "--resolution", "-1", "--out", str(tmp_path / "o")])
     assert info.value.code == 2
-    assert "resolution_m" in capsys.readouterr().err
+    err = capsys.readouterr().err.splitlines()
+    assert err[-1] == "visnav: error: --resolution (-1.0) must be a finite number > 0"
+    assert not (tmp_path / "o").exists()  # checked before the run folder is made
 
 
 def test_grid_command_with_no_usable_reading(tmp_path, capsys):

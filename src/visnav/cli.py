@@ -1,55 +1,85 @@
 """The ``visnav`` command line: thin wrappers that parse, call a pipeline, and save a run folder.
 
-User mistakes (:class:`visnav.errors.VisnavError`) print one line on stderr and exit with code 2.
+User mistakes (:class:`visnav.errors.VisnavError`, a bad option, a file the system refuses) print
+one line on stderr and exit with code 2; Ctrl-C (or SIGTERM) prints ``visnav: interrupted`` and exits
+with 130. Set ``VISNAV_DEBUG=1`` to see the traceback of a user mistake too.
 """
 
 from __future__ import annotations
 
+import importlib
+import os
+import pkgutil
+import signal
 import sys
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from visnav.commands import attend, buttons, grid, localize, slam, teach, vision_eval
-from visnav.commands.common import OutOption, SeedOption, print_summary, stages
+import visnav.commands
+from visnav.commands.common import OutOption, OverwriteOption, SeedOption, command_run, print_summary, stages
 
+# Help texts carry units in brackets ("[m]", "[s]"): rich markup would eat them, so it is off.
 app = typer.Typer(
     name="visnav",
     help="Vision-based mobile-robot navigation: SLAM, localisation, teaching, attention.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,
 )
 eval_app = typer.Typer(
-    help="Score a method on any folder laid out like the shipped datasets.", no_args_is_help=True
+    help="Score a method on any folder laid out like the shipped datasets.",
+    no_args_is_help=True,
+    rich_markup_mode=None,
 )
 app.add_typer(eval_app, name="eval")
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from visnav import __version__
+
+        typer.echo(f"visnav {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    show_version: Annotated[
+        bool,
+        typer.Option("--version", is_eager=True, callback=_print_version, help="Print the version and exit."),
+    ] = False,
+) -> None:
+    """Vision-based mobile-robot navigation: SLAM, localisation, teaching, attention."""
+
 
 @app.command()
 def version() -> None:
     """Print the visnav version."""
-    from visnav import __version__
-
-    typer.echo(__version__)
+    _print_version(True)
 
 
 @app.command()
 def demo(
     seed: SeedOption = 0,
     out: OutOption = None,
+    overwrite: OverwriteOption = False,
     laps: Annotated[int, typer.Option(min=1, help="Laps of the living room (odometry section).")] = 3,
     sections: Annotated[
         str, typer.Option(help="'all' or a comma list of: odometry, slam, localize, teach, attend.")
     ] = "all",
 ) -> None:
     """Run every capability on its built-in scenario; write trajectories, maps, metrics, plots, a report."""
-    from visnav.io import run_folder
     from visnav.pipelines.demo import STAGES_PER_SECTION, parse_sections, run_demo
 
     chosen = parse_sections(sections)
-    folder = run_folder(out, "demo")
-    with stages(total=5 + STAGES_PER_SECTION * len(chosen)) as on_stage:
+    config = {"laps": laps, "sections": list(chosen)}
+    with (
+        command_run(out, "demo", overwrite=overwrite, seed=seed, config=config) as folder,
+        stages(total=5 + STAGES_PER_SECTION * len(chosen)) as on_stage,
+    ):
         metrics = run_demo(folder, seed=seed, laps=laps, sections=chosen, on_stage=on_stage)
     odo = metrics["odometry"]
     summary: dict[str, object] = {
@@ -85,24 +115,33 @@ def odometry(
     ] = None,
     seed: SeedOption = 0,
     out: OutOption = None,
+    overwrite: OverwriteOption = False,
 ) -> None:
     """Dead-reckon a recorded sequence's odometry and evaluate it against its ground truth."""
-    from visnav.errors import ConfigError
+    from visnav.errors import ConfigError, require_dir
     from visnav.eval import Report
-    from visnav.io import run_folder, save_json
+    from visnav.io import save_json
     from visnav.pipelines.odometry import run_dead_reckoning
 
     if dataset != "mrclam":
         raise ConfigError(f"--dataset ({dataset!r}) must be one of: mrclam")
+    from visnav.commands.common import check_out
     from visnav.datasets import dataset_dir, load_mrclam
 
-    folder_in = sequence if sequence is not None else dataset_dir("MRCLAM_Dataset6")
+    name = f"odometry-mrclam-robot{robot}"
+    check_out(out, name, overwrite)
+    folder_in = (
+        require_dir(sequence, "MRCLAM folder", "--sequence") if sequence else dataset_dir("MRCLAM_Dataset6")
+    )
     seq = load_mrclam(folder_in, robot)
     if seq.ground_truth is None:
         raise ConfigError(f"{folder_in} has no Robot{robot}_Groundtruth.dat: nothing to evaluate against")
-    folder = run_folder(out, f"odometry-mrclam-robot{robot}")
     report = Report(f"visnav odometry: MRCLAM {Path(folder_in).name}, robot {robot}")
-    with stages(total=3) as on_stage:
+    config = {"sequence": str(folder_in), "robot": robot}
+    with (
+        command_run(out, name, overwrite=overwrite, seed=seed, config=config) as folder,
+        stages(total=3) as on_stage,
+    ):
         result = run_dead_reckoning(
             folder,
             seq.ground_truth,
@@ -112,11 +151,11 @@ def odometry(
             objects_xy=seq.landmark_xy,
             on_stage=on_stage,
         )
-    save_json(
-        folder / "metrics.json",
-        {"sequence": str(folder_in), "robot": robot, "seed": seed, "odometry": result.metrics},
-    )
-    report.write(folder / "report.html")
+        save_json(
+            folder / "metrics.json",
+            {"sequence": str(folder_in), "robot": robot, "seed": seed, "odometry": result.metrics},
+        )
+        report.write(folder / "report.html")
     print_summary(
         folder,
         {
@@ -133,20 +172,41 @@ def evaluate(
     max_diff_s: Annotated[float, typer.Option(min=0.0, help="Time-stamp association tolerance [s].")] = 0.01,
     seed: SeedOption = 0,
     out: OutOption = None,
+    overwrite: OverwriteOption = False,
 ) -> None:
     """ATE and RPE of an estimated trajectory against a reference (evo's definitions)."""
+    from visnav.commands.common import check_out
+    from visnav.errors import require_file
     from visnav.eval import read_tum, trajectory_metrics
-    from visnav.io import run_folder, save_json
+    from visnav.io import save_json
 
-    ref, est = read_tum(reference), read_tum(estimate)
+    ref = read_tum(require_file(reference, "reference trajectory", "REFERENCE"))
+    est = read_tum(require_file(estimate, "estimated trajectory", "ESTIMATE"))
+    check_out(out, "evaluate", overwrite)
     metrics = trajectory_metrics(ref, est, max_diff_s=max_diff_s)
-    folder = run_folder(out, "evaluate")
-    save_json(folder / "metrics.json", {"reference": str(reference), "estimate": str(estimate), **metrics})
+    config = {"reference": str(reference), "estimate": str(estimate), "max_diff_s": max_diff_s}
+    with command_run(out, "evaluate", overwrite=overwrite, seed=seed, config=config) as folder:
+        save_json(folder / "metrics.json", {**config, **metrics})
     print_summary(folder, metrics)
 
 
-for _module in (slam, grid, localize, vision_eval, teach, buttons, attend):
-    _module.register(app, eval_app)
+def _register_commands() -> None:
+    """Every module of :mod:`visnav.commands` with a ``register(app, eval_app)`` adds its commands."""
+    for info in sorted(pkgutil.iter_modules(visnav.commands.__path__), key=lambda m: m.name):
+        module = importlib.import_module(f"visnav.commands.{info.name}")
+        register = getattr(module, "register", None)
+        if callable(register):
+            register(app, eval_app)
+
+
+_register_commands()
+
+#: typer turns Ctrl-C into ``Exit(130)``, which ``standalone_mode=False`` hands back as the result.
+_INTERRUPTED = 130
+
+
+def _raise_interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -154,20 +214,35 @@ def main(argv: list[str] | None = None) -> None:
     from visnav.errors import VisnavError
 
     click_error = _base_class(typer.BadParameter, "ClickException")
+    debug = os.environ.get("VISNAV_DEBUG") == "1"
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)  # a killed run cleans up like Ctrl-C
     try:
         result = app(args=argv, standalone_mode=False, prog_name="visnav")
     except VisnavError as exc:
-        print(f"visnav: error: {exc}", file=sys.stderr)
-        sys.exit(2)
+        if debug:
+            raise
+        _fail(str(exc))
     except click_error as exc:
         if type(exc).__name__ == "NoArgsIsHelpError":  # bare `visnav`: help was wanted
             app(args=["--help"], standalone_mode=True, prog_name="visnav")
-        print(f"visnav: error: {exc.format_message()}", file=sys.stderr)  # type: ignore[attr-defined]
-        sys.exit(2)
+        _fail(exc.format_message())  # type: ignore[attr-defined]
     except (KeyboardInterrupt, typer.Abort):
+        result = _INTERRUPTED
+    except OSError as exc:  # the system refused a file the user named (permissions, disk full, ...)
+        if debug:
+            raise
+        where = f"{exc.filename}: " if exc.filename else ""
+        _fail(f"{where}{exc.strerror or exc}")
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    if result == _INTERRUPTED:
         print("visnav: interrupted", file=sys.stderr)
-        sys.exit(130)
     sys.exit(result if isinstance(result, int) else 0)
+
+
+def _fail(message: str) -> None:
+    print(f"visnav: error: {message}", file=sys.stderr)
+    sys.exit(2)
 
 
 def _base_class(cls: type, name: str) -> type[BaseException]:

@@ -39,3 +39,29 @@ def check_non_negative(name: str, value: float) -> float:
     if not (value >= 0) or value == float("inf"):
         raise ConfigError(f"{name} ({value!r}) must be a finite number >= 0")
     return value
+
+
+def require_file(path: str | Path, what: str, flag: str | None = None) -> Path:
+    """Return ``path`` if it is an existing file; else raise a one-line error saying what is wrong.
+
+    ``what`` names the input ("CARMEN log"), ``flag`` the option it came from ("--carmen"), so the
+    message reads ``--carmen x.log: CARMEN log not found``.
+    """
+    p = Path(path)
+    where = f"{flag} {p}" if flag else f"{what} {p}"
+    if p.is_dir():
+        raise DataNotFoundError(f"{where}: is a folder, expected a file ({what})")
+    if not p.exists():
+        raise DataNotFoundError(f"{where}: not found" + (f" ({what})" if flag else ""))
+    return p
+
+
+def require_dir(path: str | Path, what: str, flag: str | None = None) -> Path:
+    """Return ``path`` if it is an existing folder; else raise a one-line error saying what is wrong."""
+    p = Path(path)
+    where = f"{flag} {p}" if flag else f"{what} {p}"
+    if p.exists() and not p.is_dir():
+        raise DataNotFoundError(f"{where}: is a file, expected a folder ({what})")
+    if not p.exists():
+        raise DataNotFoundError(f"{where}: not found" + (f" ({what})" if flag else ""))
+    return p

@@ -15,7 +15,11 @@ import numpy as np
 def atomic_write(path: str | Path, write: Callable[[Path], object]) -> Path:
     """Call ``write(tmp_path)`` on a temporary file beside ``path``, then rename it into place.
 
-    The rename is atomic on POSIX, so readers see either the old file or the complete new one.
+    The rename is atomic on POSIX, so readers see either the old file or the complete new one. The
+    file is flushed to disk before the rename and the folder's entry after it (``fsync`` of the
+    parent directory), so a power cut cannot leave the name pointing at nothing. A temporary file
+    that a killed process leaves behind is named ``.<name>.*.tmp`` and is removed by
+    :func:`remove_stale_temporaries` (run folders call it when they open and close).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -33,7 +37,36 @@ def atomic_write(path: str | Path, write: Callable[[Path], object]) -> Path:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+    fsync_directory(path.parent)
     return path
+
+
+def fsync_directory(folder: str | Path) -> None:
+    """Flush a directory's entries (a rename or a new file in it) to disk; a no-op where unsupported."""
+    try:
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def remove_stale_temporaries(folder: str | Path) -> int:
+    """Delete the ``.<name>.*.tmp`` files that an interrupted :func:`atomic_write` left in ``folder``.
+
+    Only call this on a folder no other process is writing to (a run folder that this run owns).
+    Returns how many were removed.
+    """
+    removed = 0
+    for tmp in Path(folder).rglob(".*.tmp"):
+        if tmp.is_file():
+            tmp.unlink(missing_ok=True)
+            removed += 1
+    return removed
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:
@@ -75,8 +108,3 @@ def save_npy(path: str | Path, array: np.ndarray) -> Path:
     return atomic_write(path, write)
 
 
-def run_folder(out: str | Path | None, name: str) -> Path:
-    """Return (and create) the run folder: ``out`` if given, else ``runs/<name>``."""
-    folder = Path(out) if out is not None else Path("runs") / name
-    folder.mkdir(parents=True, exist_ok=True)
-    return folder

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from visnav.commands.common import OutOption, SeedOption, print_summary, stages
+from visnav.commands.common import OutOption, OverwriteOption, SeedOption, command_run, print_summary, stages
 
 
 def register(app: typer.Typer, eval_app: typer.Typer) -> None:
@@ -40,15 +40,23 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         ] = None,
         seed: SeedOption = 0,
         out: OutOption = None,
+        overwrite: OverwriteOption = False,
     ) -> None:
         """Precision and recall of button detection on annotated elevator-panel photos."""
         from visnav.datasets.paths import dataset_dir
-        from visnav.io import run_folder
+        from visnav.errors import require_dir
         from visnav.pipelines.buttons_eval import evaluate_buttons
 
-        folder_in = dir if dir is not None else dataset_dir("elevator_buttons")
-        folder = run_folder(out, "eval-buttons")
-        with stages(total=4 if mode in ("verifier", "synthetic") else 3) as on_stage:
+        folder_in = (
+            require_dir(dir, "annotated photo folder", "--dir") if dir else dataset_dir("elevator_buttons")
+        )
+        if train_dir is not None:
+            require_dir(train_dir, "annotated photo folder", "--train-dir")
+        config = {"dir": folder_in, "iou": iou, "mode": mode, "train_dir": train_dir}
+        with (
+            command_run(out, "eval-buttons", overwrite=overwrite, seed=seed, config=config) as folder,
+            stages(total=4 if mode in ("verifier", "synthetic") else 3) as on_stage,
+        ):
             metrics = evaluate_buttons(
                 folder_in,
                 folder,

@@ -1,33 +1,88 @@
-"""Options and helpers shared by every ``visnav`` command: seed, run folder, progress bar, summary."""
+"""Options and helpers shared by every ``visnav`` command: seed, run folder, progress, summary."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
+import os
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
-SeedOption = Annotated[int, typer.Option("--seed", help="Seed of every random draw (numpy Generator).")]
-OutOption = Annotated[
-    Path | None, typer.Option("--out", help="Run folder to write (default: runs/<command>).", file_okay=False)
+SeedOption = Annotated[
+    int, typer.Option("--seed", min=0, help="Seed of every random draw (numpy Generator), >= 0.")
 ]
+OutOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--out",
+        help="Run folder to write (default: runs/<name>, the name printed at the end; see run.json).",
+        file_okay=False,
+    ),
+]
+OverwriteOption = Annotated[
+    bool,
+    typer.Option(
+        "--overwrite", help="Replace the run folder given by --out when it holds a previous run."
+    ),
+]
+
+#: Seconds between plain progress lines when stderr is not a terminal (logged runs).
+PROGRESS_INTERVAL_S = float(os.environ.get("VISNAV_PROGRESS_INTERVAL_S", "10"))
 
 
 @contextmanager
-def stages(total: int) -> Iterator:
-    """A rich progress bar on stderr advanced by a stage callback."""
+def command_run(
+    out: Path | None,
+    default_name: str,
+    *,
+    overwrite: bool = False,
+    seed: int | None = None,
+    config: Mapping[str, Any] | None = None,
+) -> Iterator[Path]:
+    """The run folder of one command (:func:`visnav.runs.open_run`): validated, recorded, cleaned up."""
+    from visnav.runs import open_run
+
+    with open_run(out, default_name, overwrite=overwrite, seed=seed, config=config) as folder:
+        yield folder
+
+
+def check_out(out: Path | None, default_name: str, overwrite: bool) -> None:
+    """Fail early (before long input checks or loading) on an ``--out`` that cannot be used."""
+    from visnav.runs import check_out_folder
+
+    check_out_folder(out if out is not None else Path("runs") / default_name, overwrite=overwrite)
+
+
+@contextmanager
+def stages(total: int) -> Iterator[Callable[[str], None]]:
+    """Progress on stderr, advanced by the yielded ``on_stage(name)`` callback.
+
+    On a terminal: a rich progress bar. Otherwise (a log file, CI): one plain line per stage and a
+    "still running" line every :data:`PROGRESS_INTERVAL_S` seconds, so a logged run never goes quiet.
+    """
+    if sys.stderr.isatty():
+        with _rich_stages(total) as on_stage:
+            yield on_stage
+    else:
+        with _plain_stages(total) as on_stage:
+            yield on_stage
+
+
+@contextmanager
+def _rich_stages(total: int) -> Iterator[Callable[[str], None]]:
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    console = Console(stderr=True)
     with Progress(
         TextColumn("[bold]{task.description:<34}"),
         BarColumn(),
         TimeElapsedColumn(),
-        console=console,
-        transient=not console.is_terminal,
+        console=Console(stderr=True),
     ) as progress:
         task = progress.add_task("starting", total=total)
         started = [False]
@@ -40,6 +95,41 @@ def stages(total: int) -> Iterator:
 
         yield on_stage
         progress.update(task, completed=total, description="done")
+
+
+@contextmanager
+def _plain_stages(total: int) -> Iterator[Callable[[str], None]]:
+    start = time.monotonic()
+    state = {"k": 0, "name": "starting"}
+    lock = threading.Lock()
+    stop = threading.Event()
+
+    def emit(suffix: str = "") -> None:
+        elapsed = time.monotonic() - start
+        print(f"visnav: [{state['k']}/{total}] {state['name']}{suffix} ({elapsed:.0f} s)", file=sys.stderr,
+              flush=True)
+
+    def on_stage(name: str) -> None:
+        with lock:
+            state["k"] = min(state["k"] + 1, total)
+            state["name"] = name
+            emit()
+
+    def heartbeat() -> None:
+        while not stop.wait(PROGRESS_INTERVAL_S):
+            with lock:
+                emit(", still running")
+
+    beat = threading.Thread(target=heartbeat, name="visnav-progress", daemon=True)
+    beat.start()
+    try:
+        yield on_stage
+    finally:
+        stop.set()
+        beat.join()
+    with lock:  # reached only when the run did not raise
+        state["k"], state["name"] = total, "done"
+        emit()
 
 
 def print_summary(folder: Path, lines: Mapping[str, object]) -> None:

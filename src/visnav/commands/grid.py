@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from visnav.commands.common import OutOption, print_summary, stages
+from visnav.commands.common import OutOption, OverwriteOption, SeedOption, command_run, print_summary, stages
 
 
 def register(app: typer.Typer, eval_app: typer.Typer) -> None:
@@ -18,9 +18,9 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         carmen: Annotated[
             Path, typer.Option("--carmen", help="CARMEN log (.log or .log.gz) with corrected laser poses.")
         ],
-        resolution: Annotated[float, typer.Option(help="Cell size, metres.")] = 0.1,
+        resolution: Annotated[float, typer.Option(help="Cell size [m], > 0.")] = 0.1,
         max_range: Annotated[
-            float, typer.Option(help="Use readings under this range, metres (the paper: 3 m).")
+            float, typer.Option(help="Use readings under this range [m] (the paper: 3 m).")
         ] = 3.0,
         clear_beyond: Annotated[
             bool, typer.Option(help="Let no-return / longer beams clear cells up to --max-range.")
@@ -33,18 +33,32 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             Path | None,
             typer.Option(help="Published map to compare with (default: <stem>.png beside the log)."),
         ] = None,
+        seed: SeedOption = 0,
         out: OutOption = None,
+        overwrite: OverwriteOption = False,
     ) -> None:
-        """Build the log-odds occupancy grid of a CARMEN laser log and compare it with the published map."""
-        from visnav.errors import DataNotFoundError
-        from visnav.io import run_folder
+        """Build the log-odds occupancy grid of a CARMEN laser log and compare it with the published map.
+
+        Nothing here is random; --seed is recorded in run.json like every command's."""
+        from visnav.errors import ConfigError, check_positive, require_file
         from visnav.pipelines.grid import run_carmen_grid
 
-        if not carmen.is_file():
-            raise DataNotFoundError(f"CARMEN log {carmen} not found")
+        require_file(carmen, "CARMEN log", "--carmen")
+        if published is not None:
+            require_file(published, "published map image", "--published")
+        check_positive("--resolution", resolution)
+        check_positive("--max-range", max_range)
+        if traversal not in ("rays", "polygon"):
+            raise ConfigError(f"--traversal ({traversal!r}) must be one of: rays, polygon")
         stem = carmen.name.removesuffix(".gz").removesuffix(".log")
-        folder = run_folder(out, f"grid-{stem}")
-        with stages(total=4) as on_stage:
+        config = {
+            "carmen": carmen, "resolution_m": resolution, "max_range_m": max_range,
+            "clear_beyond": clear_beyond, "every": every, "traversal": traversal, "published": published,
+        }
+        with (
+            command_run(out, f"grid-{stem}", overwrite=overwrite, seed=seed, config=config) as folder,
+            stages(total=4) as on_stage,
+        ):
             metrics = run_carmen_grid(
                 folder, carmen, resolution_m=resolution, max_range_m=max_range,
                 clear_beyond_max_range=clear_beyond, every_n_scans=every, traversal=traversal,

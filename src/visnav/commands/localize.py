@@ -7,7 +7,15 @@ from typing import Annotated
 
 import typer
 
-from visnav.commands.common import OutOption, SeedOption, print_summary, stages
+from visnav.commands.common import (
+    OutOption,
+    OverwriteOption,
+    SeedOption,
+    check_out,
+    command_run,
+    print_summary,
+    stages,
+)
 
 
 def register(app: typer.Typer, eval_app: typer.Typer) -> None:
@@ -31,11 +39,15 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         ] = None,
         seed: SeedOption = 0,
         out: OutOption = None,
+        overwrite: OverwriteOption = False,
     ) -> None:
         """Localise on a rough map from stereo walls, vanishing points and building corners."""
-        from visnav.errors import ConfigError
-        from visnav.io import run_folder
+        from visnav.errors import ConfigError, require_dir, require_file
 
+        config = {
+            "world": world, "map": map_file, "images": images, "odometry": odometry,
+            "montecarlo": montecarlo, "max_frames": max_frames,
+        }
         if map_file is not None or images is not None or odometry is not None:
             if world is not None:
                 raise ConfigError("give either --world or --map/--images/--odometry, not both")
@@ -44,9 +56,14 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             from visnav.maps.rough_map import read_geojson
             from visnav.pipelines.localize import run_user_data
 
-            read_geojson(map_file)  # fail early on a bad map, before creating the run folder
-            folder = run_folder(out, "localize-user")
-            with stages(total=3) as on_stage:
+            check_out(out, "localize-user", overwrite)
+            read_geojson(require_file(map_file, "rough map (GeoJSON)", "--map"))  # fail before any output
+            require_dir(images, "stereo image folder", "--images")
+            require_file(odometry, "odometry file", "--odometry")
+            with (
+                command_run(out, "localize-user", overwrite=overwrite, seed=seed, config=config) as folder,
+                stages(total=3) as on_stage,
+            ):
                 m = run_user_data(folder, map_file, images, odometry, on_stage=on_stage)
             print_summary(
                 folder,
@@ -61,8 +78,10 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         from visnav.pipelines.localize import check_world, run_campus, table1_text  # noqa: F401
 
         check_world(world or "campus")
-        folder = run_folder(out, "localize-campus")
-        with stages(total=4 if montecarlo else 3) as on_stage:
+        with (
+            command_run(out, "localize-campus", overwrite=overwrite, seed=seed, config=config) as folder,
+            stages(total=4 if montecarlo else 3) as on_stage,
+        ):
             m = run_campus(
                 folder, seed=seed, n_montecarlo=montecarlo, max_frames=max_frames, on_stage=on_stage
             )

@@ -7,7 +7,15 @@ from typing import Annotated
 
 import typer
 
-from visnav.commands.common import OutOption, SeedOption, print_summary, stages
+from visnav.commands.common import (
+    OutOption,
+    OverwriteOption,
+    SeedOption,
+    check_out,
+    command_run,
+    print_summary,
+    stages,
+)
 
 
 def register(app: typer.Typer, eval_app: typer.Typer) -> None:
@@ -52,11 +60,11 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         ] = "ekf",
         seed: SeedOption = 0,
         out: OutOption = None,
+        overwrite: OverwriteOption = False,
     ) -> None:
         """Bearing-only SLAM (URAI 2006 EKF, or smoothing): trajectories, landmarks, grid, metrics, Fig. 8."""
         from visnav.errors import ConfigError
         from visnav.eval import Report
-        from visnav.io import run_folder
         from visnav.slam import INIT_MODES
 
         if init_mode not in INIT_MODES:
@@ -65,9 +73,17 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             raise ConfigError("give exactly one of --world living-room or --dataset mrclam")
         if estimator not in ("ekf", "smoother"):
             raise ConfigError(f"--estimator ({estimator!r}) must be one of: ekf, smoother")
+        if bearings not in ("pixels", "geometry"):
+            raise ConfigError(f"--bearings ({bearings!r}) must be one of: pixels, geometry")
+        config = {
+            "world": world, "dataset": dataset, "robot": robot, "sequence": sequence, "init_mode": init_mode,
+            "laps": laps, "bearings": bearings, "camera_rate_hz": camera_rate_hz, "max_time_s": max_time,
+            "calibrate": calibrate, "estimator": estimator,
+        }
         if estimator == "smoother":
             metrics, folder = _smoother(
-                world, dataset, robot, sequence, laps, bearings, camera_rate_hz, max_time, seed, out
+                world, dataset, robot, sequence, laps, bearings, camera_rate_hz, max_time, seed, out,
+                overwrite, config,
             )
             print_summary(folder, {k: metrics[k] for k in SUMMARY_KEYS if k in metrics})
             return
@@ -76,9 +92,12 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
                 raise ConfigError(f"--world ({world!r}) must be: living-room")
             from visnav.pipelines.slam import run_living_room_slam
 
-            folder = run_folder(out, f"slam-living-room-{init_mode}")
+            name = f"slam-living-room-{init_mode}"
             report = Report(f"visnav slam: living room, {laps} laps, init {init_mode}")
-            with stages(total=5) as on_stage:
+            with (
+                command_run(out, name, overwrite=overwrite, seed=seed, config=config) as folder,
+                stages(total=5) as on_stage,
+            ):
                 metrics = run_living_room_slam(
                     folder,
                     report,
@@ -91,16 +110,18 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
                     on_stage=on_stage,
                     calibration=calibrate,
                 )
+                report.write(folder / "report.html")
         else:
-            if dataset != "mrclam":
-                raise ConfigError(f"--dataset ({dataset!r}) must be: mrclam")
-            from visnav.datasets import dataset_dir
             from visnav.pipelines.slam import run_mrclam_slam
 
-            folder_in = sequence if sequence is not None else dataset_dir("MRCLAM_Dataset6")
-            folder = run_folder(out, f"slam-mrclam-robot{robot}-{init_mode}")
+            folder_in = _mrclam_folder(dataset, sequence)
+            name = f"slam-mrclam-robot{robot}-{init_mode}"
+            check_out(out, name, overwrite)
             report = Report(f"visnav slam: MRCLAM {Path(folder_in).name}, robot {robot}, init {init_mode}")
-            with stages(total=3) as on_stage:
+            with (
+                command_run(out, name, overwrite=overwrite, seed=seed, config=config) as folder,
+                stages(total=3) as on_stage,
+            ):
                 metrics = run_mrclam_slam(
                     folder,
                     report,
@@ -112,7 +133,7 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
                     on_stage=on_stage,
                     calibration=calibrate,
                 )
-        report.write(folder / "report.html")
+                report.write(folder / "report.html")
         print_summary(folder, {k: metrics[k] for k in SUMMARY_KEYS if k in metrics})
 
 
@@ -146,11 +167,12 @@ def _smoother(
     max_time: float | None,
     seed: int,
     out: Path | None,
+    overwrite: bool,
+    config: dict,
 ) -> tuple[dict, Path]:
     """``--estimator smoother``: the run folder of :mod:`visnav.pipelines.slam_smoother`."""
     from visnav.errors import ConfigError
     from visnav.eval import Report
-    from visnav.io import run_folder
 
     if world is not None:
         if world != "living-room":
@@ -159,25 +181,42 @@ def _smoother(
             raise ConfigError("--max-time is not available for the living-room smoother (use --laps)")
         from visnav.pipelines.slam_smoother import run_living_room_smoother
 
-        folder = run_folder(out, "slam-living-room-smoother")
         report = Report(f"visnav slam: living room, {laps} laps, smoother")
-        with stages(total=4) as on_stage:
+        with (
+            command_run(out, "slam-living-room-smoother", overwrite=overwrite, seed=seed, config=config)
+            as folder,
+            stages(total=4) as on_stage,
+        ):
             metrics = run_living_room_smoother(
                 folder, report, seed=seed, laps=laps, bearings=bearings, camera_rate_hz=camera_rate_hz,
                 on_stage=on_stage,
             )
+            report.write(folder / "report.html")
     else:
-        if dataset != "mrclam":
-            raise ConfigError(f"--dataset ({dataset!r}) must be: mrclam")
-        from visnav.datasets import dataset_dir
         from visnav.pipelines.slam_smoother import run_mrclam_smoother
 
-        folder_in = Path(sequence) if sequence is not None else dataset_dir("MRCLAM_Dataset6")
-        folder = run_folder(out, f"slam-mrclam-robot{robot}-smoother")
+        folder_in = _mrclam_folder(dataset, sequence)
+        name = f"slam-mrclam-robot{robot}-smoother"
+        check_out(out, name, overwrite)
         report = Report(f"visnav slam: MRCLAM {folder_in.name}, robot {robot}, smoother")
-        with stages(total=3) as on_stage:
+        with (
+            command_run(out, name, overwrite=overwrite, seed=seed, config=config) as folder,
+            stages(total=3) as on_stage,
+        ):
             metrics = run_mrclam_smoother(
                 folder, report, folder_in, robot, max_time_s=max_time, on_stage=on_stage
             )
-    report.write(folder / "report.html")
+            report.write(folder / "report.html")
     return metrics, folder
+
+
+def _mrclam_folder(dataset: str | None, sequence: Path | None) -> Path:
+    """The MRCLAM sequence folder of ``--dataset mrclam [--sequence DIR]``, checked."""
+    from visnav.datasets import dataset_dir
+    from visnav.errors import ConfigError, require_dir
+
+    if dataset != "mrclam":
+        raise ConfigError(f"--dataset ({dataset!r}) must be: mrclam")
+    if sequence is not None:
+        return require_dir(sequence, "MRCLAM sequence folder", "--sequence")
+    return dataset_dir("MRCLAM_Dataset6")

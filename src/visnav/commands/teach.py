@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from visnav.commands.common import OutOption, SeedOption, print_summary, stages
+from visnav.commands.common import OutOption, OverwriteOption, SeedOption, command_run, print_summary, stages
 
 TASKS = ("elevator",)
 
@@ -60,11 +60,11 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         jobs: Annotated[int, typer.Option(min=1, help="Trials run in parallel processes.")] = 1,
         seed: SeedOption = 0,
         out: OutOption = None,
+        overwrite: OverwriteOption = False,
     ) -> None:
         """Teach the robot a task (paper: Iwase, Miura & Shirai), asking only for the missing knowledge, then
         let it go from floor 1 to floor 2 by itself; a second run with the stored knowledge asks nothing."""
-        from visnav.errors import ConfigError
-        from visnav.io import run_folder
+        from visnav.errors import ConfigError, require_file
         from visnav.teaching.engine import STRATEGIES
 
         if task not in TASKS:
@@ -73,6 +73,21 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             raise ConfigError(f"--strategy ({strategy!r}) must be one of: {', '.join(STRATEGIES)}")
         if answers is not None and interactive:
             raise ConfigError("give either --answers or --interactive, not both")
+        from visnav.pipelines.teach import WORLDS
+
+        if world not in WORLDS:
+            raise ConfigError(f"--world ({world!r}) must be one of: {', '.join(WORLDS)}")
+        if answers is not None:
+            require_file(answers, "scripted-answers file (YAML)", "--answers")
+        if import_bundle is not None:
+            require_file(import_bundle, "knowledge bundle (JSON)", "--import")
+        if db is not None and db.is_dir():
+            raise ConfigError(f"--db {db}: is a folder, expected an SQLite file (it is created if missing)")
+        config = {
+            "task": task, "world": world, "answers": answers, "interactive": interactive,
+            "strategy": strategy, "db": db, "model": model, "trials": trials, "import": import_bundle,
+            "pointing_error_m": pointing_error, "detection_worlds": detection_worlds, "jobs": jobs,
+        }
         if plan:
             from visnav.pipelines.teach import scope_for
 
@@ -81,8 +96,12 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         if trials is not None:
             from visnav.pipelines.teach import run_trials
 
-            folder = run_folder(out, f"teach-elevator-trials-{trials}")
-            with stages(total=trials + 2) as on_stage:
+            with (
+                command_run(
+                    out, f"teach-elevator-trials-{trials}", overwrite=overwrite, seed=seed, config=config
+                ) as folder,
+                stages(total=trials + 2) as on_stage,
+            ):
                 metrics = run_trials(
                     folder,
                     n_trials=trials,
@@ -111,14 +130,18 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             return
         from visnav.pipelines.teach import teach_elevator
 
-        folder = run_folder(out, f"teach-elevator-{world}")
-        if import_bundle is not None:
-            from visnav.pipelines.teach import scope_for
+        with (
+            command_run(out, f"teach-elevator-{world}", overwrite=overwrite, seed=seed, config=config)
+            as folder,
+            stages(total=5) as on_stage,
+        ):
+            if import_bundle is not None:
+                from visnav.pipelines.teach import scope_for
 
-            _import(
-                import_bundle, db if db is not None else folder / "knowledge.sqlite", scope_for(world, seed)
-            )
-        with stages(total=5) as on_stage:
+                _import(
+                    import_bundle, db if db is not None else folder / "knowledge.sqlite",
+                    scope_for(world, seed),
+                )
             metrics = teach_elevator(
                 folder,
                 world=world,

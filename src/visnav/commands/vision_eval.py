@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from visnav.commands.common import OutOption, SeedOption, print_summary, stages
+from visnav.commands.common import OutOption, OverwriteOption, SeedOption, command_run, print_summary, stages
 
 _METHOD_SETS = {"bm": ("bm",), "sgbm": ("sgbm",), "both": ("bm", "sgbm"), "all": ("bm", "sgbm", "numpy")}
 
@@ -47,22 +47,37 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         num_disparities: Annotated[
             int | None, typer.Option(help="Search range (multiple of 16; default from the ground truth).")
         ] = None,
-        block_size: Annotated[int, typer.Option(help="SAD window of BM and the NumPy reference.")] = 9,
+        block_size: Annotated[
+            int, typer.Option("--block-size", help="SAD window of BM and the NumPy reference (odd, 5-255).")
+        ] = 9,
         seed: SeedOption = 0,
         out: OutOption = None,
+        overwrite: OverwriteOption = False,
     ) -> None:
         """Bad-pixel rate, density and time of SAD block matching (and SGBM) on a pair with ground truth."""
         from visnav.errors import ConfigError
         from visnav.eval import Report
-        from visnav.io import run_folder, save_json
+        from visnav.io import save_json
         from visnav.pipelines.vision_eval import run_stereo_eval
 
         if method not in _METHOD_SETS:
             raise ConfigError(f"--method ({method!r}) must be one of: {', '.join(_METHOD_SETS)}")
+        if block_size % 2 == 0 or not 5 <= block_size <= 255:
+            raise ConfigError(f"--block-size ({block_size}) must be odd and in 5..255")
+        if num_disparities is not None and (num_disparities <= 0 or num_disparities % 16):
+            raise ConfigError(f"--num-disparities ({num_disparities}) must be a positive multiple of 16")
         stereo_pair = _load_pair(left, right, gt, scale, pair)
-        folder = run_folder(out, f"eval-stereo-{stereo_pair.name}")
         report = Report(f"visnav eval stereo: {stereo_pair.name}")
-        with stages(total=2) as on_stage:
+        config = {
+            "left": left, "right": right, "gt": gt, "scale": scale, "pair": pair, "method": method,
+            "num_disparities": num_disparities, "block_size": block_size,
+        }
+        with (
+            command_run(
+                out, f"eval-stereo-{stereo_pair.name}", overwrite=overwrite, seed=seed, config=config
+            ) as folder,
+            stages(total=2) as on_stage,
+        ):
             metrics = run_stereo_eval(
                 folder,
                 stereo_pair,
@@ -72,9 +87,9 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
                 block_size=block_size,
                 on_stage=on_stage,
             )
-        metrics["seed"] = seed
-        save_json(folder / "metrics.json", metrics)
-        report.write(folder / "report.html")
+            metrics["seed"] = seed
+            save_json(folder / "metrics.json", metrics)
+            report.write(folder / "report.html")
         rows = [
             [m, r["bad1_pct"], r["bad1_all_pct"], r["density_pct"], r["ms_per_pair"]]
             for m, r in metrics["methods"].items()
@@ -105,22 +120,30 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         ] = ("present"),
         seed: SeedOption = 0,
         out: OutOption = None,
+        overwrite: OverwriteOption = False,
     ) -> None:
         """Manhattan vanishing points on York Urban: matched angular error and AA@3/5/10."""
         from visnav.datasets.paths import dataset_dir
+        from visnav.errors import ConfigError, require_dir
         from visnav.eval import Report
-        from visnav.io import run_folder, save_json
+        from visnav.io import save_json
         from visnav.pipelines.vision_eval import run_vp_eval
 
-        york_dir = york if york is not None else dataset_dir("YorkUrbanDB")
-        folder = run_folder(out, "eval-vanishing-points")
+        if split not in ("present", "test", "train"):
+            raise ConfigError(f"--split ({split!r}) must be one of: present, test, train")
+        york_dir = require_dir(york, "York Urban folder", "--york") if york else dataset_dir("YorkUrbanDB")
         report = Report(f"visnav eval vanishing-points: {Path(york_dir).name}")
-        with stages(total=(limit or 10)) as on_stage:
+        config = {"york": york_dir, "limit": limit, "split": split}
+        with (
+            command_run(out, "eval-vanishing-points", overwrite=overwrite, seed=seed, config=config)
+            as folder,
+            stages(total=(limit or 10)) as on_stage,
+        ):
             metrics = run_vp_eval(
                 folder, york_dir, report, limit=limit, seed=seed, split=split, on_stage=on_stage
             )
-        save_json(folder / "metrics.json", metrics)
-        report.write(folder / "report.html")
+            save_json(folder / "metrics.json", metrics)
+            report.write(folder / "report.html")
         _print_table(
             f"York Urban vanishing points ({metrics['n_images']} images)",
             ["image", "err1 deg", "err2 deg", "err3 deg", "segments", "ms"],
