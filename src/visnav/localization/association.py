@@ -179,7 +179,30 @@ def iterated_update(
     iteration from running away when a 10-degree heading error makes the first linearisation poor.
     ``slots`` maps a building index to the first row of its offset block in ``x0``. Returns None when
     a model is undefined at every tried iterate or ``S`` is singular.
+
+    Only the robot and the buildings the pairings observe enter the iteration (the marginal of the other
+    blocks is not needed for their posterior or for ``D^2``); the other blocks of the returned mean are
+    moved by their Gaussian conditional on the solved ones, and their covariance is left at the prior.
     """
+    involved = sorted({slots[p.building] for p in pairs})
+    if 3 + 3 * len(involved) < x0.size:
+        idx = np.concatenate([np.arange(3)] + [np.arange(s, s + 3) for s in involved])
+        sub_slots = {b: 3 + 3 * involved.index(s) for b, s in slots.items() if s in involved}
+        r = iterated_update(x0[idx], P0[np.ix_(idx, idx)], sub_slots, pairs,
+                            x_init=None if x_init is None else x_init[idx], max_iter=max_iter, tol=tol)
+        if r is None:
+            return None
+        x = x0.copy()
+        dx = r.x - x0[idx]
+        dx[2] = wrap_angle(dx[2])
+        try:
+            x += P0[:, idx] @ np.linalg.solve(P0[np.ix_(idx, idx)], dx)
+        except np.linalg.LinAlgError:
+            pass
+        x[idx] = r.x
+        P = P0.copy()
+        P[np.ix_(idx, idx)] = r.P
+        return IteratedResult(x, P, r.d2, r.dof, r.converged)
     try:
         L0 = cast(FloatArray, np.linalg.cholesky(P0))
     except np.linalg.LinAlgError:
@@ -250,6 +273,7 @@ def jcbb(
     gate_probability: float = 0.99,
     max_nodes: int = 20000,
     admissible: Callable[[Pairing, IteratedResult], bool] | None = None,
+    max_candidates: int | None = None,
 ) -> JointHypothesis:
     """Joint compatibility branch and bound over ``candidates[i]`` (the pairings of observation ``i``).
 
@@ -258,6 +282,8 @@ def jcbb(
     all its pairings passes ``chi2_gate(gate_probability, dof)``, and bounding by the best number of
     pairings found. Each feature is used at most once. ``admissible(pairing, result)`` (optional) vetoes a
     pairing at the node's iterated solution (e.g. the map wall would be hidden or out of view there).
+    ``max_candidates`` keeps only that many individually compatible pairings per observation (smallest
+    ``D^2`` first), which bounds the branching in cluttered views.
     """
     indiv: list[list[tuple[Pairing, IteratedResult]]] = []
     for cands in candidates:
@@ -267,7 +293,7 @@ def jcbb(
             if r is not None and r.d2 <= chi2_gate(gate_probability, r.dof):
                 row.append((p, r))
         row.sort(key=lambda t: t[1].d2)
-        indiv.append(row)
+        indiv.append(row if max_candidates is None else row[:max_candidates])
     n_obs = len(candidates)
     best: list = [(), None, -1, np.inf]  # pairings, result, n paired, d2
     nodes = 0

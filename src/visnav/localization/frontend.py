@@ -9,7 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from visnav.vision.skyline import CornerObservation, SkylineDetector, SkylineResult, VanishingPointObservation
-from visnav.vision.stereo import DisparityMap, SADStereo, StereoCamera
+from visnav.vision.stereo import CameraTilt, DisparityMap, SADStereo, StereoCamera
 from visnav.vision.walls import WallExtractor, WallObservation
 
 __all__ = ["FrameFeatures", "StereoFrontEnd"]
@@ -84,9 +84,16 @@ class StereoFrontEnd:
         )
         self.skyline = skyline if skyline is not None else SkylineDetector(camera)
 
-    def process(self, left: NDArray, right: NDArray, rng: np.random.Generator | None = None) -> FrameFeatures:
-        """Run all stages on a rectified pair (images of different sizes raise ConfigError)."""
+    def process(
+        self,
+        left: NDArray,
+        right: NDArray,
+        rng: np.random.Generator | None = None,
+        tilt: CameraTilt | None = None,
+    ) -> FrameFeatures:
+        """Run all stages on a rectified pair (images of different sizes raise ConfigError). ``tilt``
+        (pitch and roll of the head in this frame, e.g. from an IMU) overrides the stages' own."""
         disp = self.stereo.compute(left, right)
-        walls = self.walls.extract(disp, rng)
-        sky = self.skyline.detect(left, disp)
+        walls = self.walls.extract(disp, rng, tilt)
+        sky = self.skyline.detect(left, disp, tilt)
         return FrameFeatures(disp, walls, sky)

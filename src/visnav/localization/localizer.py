@@ -134,6 +134,16 @@ class RoughMapLocalizer:
     pregate_spread_m : float, default=8
         :meth:`frame_candidates` prunes candidates by a loose single-linearisation gate when
         3 std + 1 m of the position is below this (the joint search then stays small).
+    max_assoc_walls, max_assoc_corners : int, default=8
+        :meth:`associate` searches over at most this many walls (most inliers first) and corners
+        (left to right) of a frame; the others are dropped (a city view holds many, and the joint search
+        grows exponentially with them).
+    max_nodes : int, default=5000
+        Budget of the joint search (:func:`~visnav.localization.association.jcbb`) per frame.
+    pregate_probability : float, default=1 - 1e-5
+        Probability of the loose single-linearisation gate of :meth:`frame_candidates`.
+    max_candidates : int or None, default=None
+        Individually compatible pairings kept per observation in the joint search (None: all).
     """
 
     rough_map: RoughMap
@@ -150,6 +160,11 @@ class RoughMapLocalizer:
     wall_cov_scale: float = 1.6
     vp_var_scale: float = 1.5
     corner_cov_scale: float = 1.1
+    max_assoc_walls: int = 8
+    max_assoc_corners: int = 8
+    max_nodes: int = 5000
+    pregate_probability: float = 1 - 1e-5
+    max_candidates: int | None = None
     ekf: EKF | None = None
     history: list[PoseRecord] = field(default_factory=list)
     dropped: dict[str, int] = field(default_factory=lambda: {"wall": 0, "vanishing_point": 0, "corner": 0})
@@ -202,9 +217,11 @@ class RoughMapLocalizer:
     def _unoccluded(self, pose: FloatArray, pts: FloatArray, tol_m: float = 0.25) -> NDArray[np.bool_]:
         d = pts - pose[:2]
         dist = np.hypot(d[:, 0], d[:, 1])
-        hit = np.array(
-            [ray_segment_intersection(pose[:2], [np.arctan2(e[1], e[0])], self._segments)[0] for e in d]
-        )
+        segs = self._segments
+        reach = float(dist.max()) + 1.0 if dist.size else 0.0
+        lo, hi = np.minimum(segs[:, :2], segs[:, 2:]), np.maximum(segs[:, :2], segs[:, 2:])
+        near = np.all((hi >= pose[:2] - reach) & (lo <= pose[:2] + reach), axis=1)
+        hit = ray_segment_intersection(pose[:2], np.arctan2(d[:, 1], d[:, 0]), segs[near])
         return hit >= dist - tol_m
 
     def _in_view(self, pose: FloatArray, pts: FloatArray) -> NDArray[np.bool_]:
@@ -496,7 +513,8 @@ class RoughMapLocalizer:
                     [
                         p
                         for p in row
-                        if self.mahalanobis(p.z, p.make(pose), p.building) <= chi2_gate(1 - 1e-5, p.z.size)
+                        if self.mahalanobis(p.z, p.make(pose), p.building)
+                        <= chi2_gate(self.pregate_probability, p.z.size)
                     ]
                     for row in out[kind]
                 ]
@@ -534,7 +552,7 @@ class RoughMapLocalizer:
         vps: Sequence[Any] = (),
         corners: Sequence[Any] = (),
         *,
-        max_nodes: int = 5000,
+        max_nodes: int | None = None,
     ) -> FrameAssociation:
         """Joint association of a frame; no state change.
 
@@ -545,8 +563,9 @@ class RoughMapLocalizer:
         walls), gated at the joint solution, nearest first.
         """
         cands = self.frame_candidates(walls, vps, corners)
-        order = [("wall", int(i)) for i in np.argsort([-getattr(w, "n_inliers", 0) for w in walls])]
-        order += [("corner", i) for i in range(len(corners))]
+        by_support = np.argsort([-getattr(w, "n_inliers", 0) for w in walls], kind="stable")
+        order = [("wall", int(i)) for i in by_support[: self.max_assoc_walls]]
+        order += [("corner", i) for i in range(min(len(corners), self.max_assoc_corners))]
         rows = [cands[k][i] for k, i in order]
         x0, P0, slots = self._substate([p.building for row in rows for p in row])
         obs_of = {("wall", i): o for i, o in enumerate(walls)} | {
@@ -563,8 +582,9 @@ class RoughMapLocalizer:
             slots,
             rows,
             gate_probability=self.gate_probability,
-            max_nodes=max_nodes,
+            max_nodes=self.max_nodes if max_nodes is None else max_nodes,
             admissible=admissible,
+            max_candidates=self.max_candidates,
         )
         per: dict[str, list[Pairing | None]] = {
             "wall": [None] * len(walls),

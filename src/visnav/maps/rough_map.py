@@ -19,7 +19,14 @@ collection that declares the coordinate system::
         "properties": {"kind": "start", "heading_deg": 140, "sigma_position_m": 10,
                        "sigma_heading_deg": 10}},
        {"type": "Feature", "geometry": {"type": "Point", "coordinates": [x, y]},
-        "properties": {"kind": "goal"}}]}
+        "properties": {"kind": "goal"}},
+       {"type": "Feature", "geometry": {"type": "LineString", "coordinates": [[x, y], ...]},
+        "properties": {"kind": "street", "id": "way/42", "highway": "residential", "name": "",
+                       "oneway": false}}]}
+
+Optional collection properties: ``"attribution"`` (a licence notice that every plot of the map shows,
+e.g. "(c) OpenStreetMap contributors, ODbL 1.0" for an OSM import), ``"license"``, ``"projection"``
+(the PROJ string that took (lon, lat) to these metres, so that GPS fixes can be projected alike).
 
 * ``"crs": "local", "units": "m"``: coordinates are local metric east/north [m] (the default, and what
   :func:`write_geojson` writes).
@@ -55,9 +62,12 @@ __all__ = [
     "MapWall",
     "RoughMap",
     "StartPose",
+    "Street",
     "example_map_path",
     "load_example_map",
     "lonlat_to_local",
+    "polygon_area",
+    "polygon_is_simple",
     "read_geojson",
     "write_geojson",
 ]
@@ -80,6 +90,8 @@ class Building:
     sigma_orientation_rad : float, std of the outline's orientation about its centroid [rad].
     sigma_vertex_m : ndarray of shape (N,), extra independent std of each vertex (each axis) [m].
     name : str
+    height_source : str, where the height came from (e.g. ``height``, ``levels``, ``default``; OSM import).
+    sigma_height_m : float, std of the height [m] (0: not given).
     """
 
     building_id: str
@@ -89,6 +101,8 @@ class Building:
     sigma_orientation_rad: float
     sigma_vertex_m: FloatArray
     name: str = ""
+    height_source: str = ""
+    sigma_height_m: float = 0.0
 
     @property
     def centroid_xy(self) -> FloatArray:
@@ -173,9 +187,28 @@ class StartPose:
         return np.diag([self.sigma_position_m**2, self.sigma_position_m**2, self.sigma_heading_rad**2])
 
 
+@dataclass(frozen=True, kw_only=True)
+class Street:
+    """A drivable street centre line ``(N >= 2, 2)`` [m] (an OSM ``highway=*`` way)."""
+
+    street_id: str
+    line_xy: FloatArray
+    highway: str = ""
+    name: str = ""
+    oneway: bool = False
+
+    @property
+    def length_m(self) -> float:
+        return float(np.hypot(*np.diff(self.line_xy, axis=0).T).sum())
+
+
 @dataclass(frozen=True)
 class RoughMap:
-    """A rough map: buildings, an optional start prior and goal, and where it came from."""
+    """A rough map: buildings, an optional start prior and goal, streets, and where it came from.
+
+    ``attribution`` is the licence notice of the map's source (shown on every plot of it);
+    ``projection`` the PROJ string of the (lon, lat) -> local metres projection, when known.
+    """
 
     buildings: tuple[Building, ...]
     start: StartPose | None = None
@@ -184,6 +217,9 @@ class RoughMap:
     origin_lonlat: tuple[float, float] | None = None
     source: str = ""
     metadata: dict[str, Any] = field(default_factory=dict)
+    streets: tuple[Street, ...] = ()
+    attribution: str = ""
+    projection: str = ""
 
     @cached_property
     def walls(self) -> tuple[MapWall, ...]:
@@ -282,6 +318,17 @@ class _MapProps(BaseModel):
     units: str
     name: str = ""
     origin_lonlat: tuple[float, float] | None = None
+    attribution: str = ""
+    projection: str = ""
+
+
+class _StreetProps(BaseModel):
+    model_config = ConfigDict(extra="allow")
+    kind: Literal["street"]
+    id: str = ""
+    highway: str = ""
+    name: str = ""
+    oneway: bool = False
 
 
 class _BuildingProps(BaseModel):
@@ -293,6 +340,8 @@ class _BuildingProps(BaseModel):
     sigma_position_m: float = Field(ge=0, allow_inf_nan=False)
     sigma_orientation_deg: float = Field(ge=0, allow_inf_nan=False)
     sigma_vertex_m: float | list[float] = 0.0
+    height_source: str = ""
+    sigma_height_m: float = Field(default=0.0, ge=0, allow_inf_nan=False)
 
 
 class _StartProps(BaseModel):
@@ -351,11 +400,16 @@ def _ring(path: Path, where: str, geometry: Any) -> FloatArray:
     return ring[:-1]
 
 
-def _check_simple(path: Path, where: str, poly: FloatArray) -> None:
-    """Refuse repeated vertices and crossing edges (O(N^2) segment tests, vectorised)."""
+def polygon_area(poly: ArrayLike) -> float:
+    """Signed area of a polygon ``(N, 2)`` (shoelace; > 0 counter-clockwise) [m^2]."""
+    a = np.asarray(poly, dtype=float)
+    b = np.roll(a, -1, axis=0)
+    return float(0.5 * np.sum(a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1]))
+
+
+def _first_crossing(poly: FloatArray) -> tuple[int, int] | None:
+    """The first pair of non-adjacent edges that touch or cross (O(N^2) segment tests, vectorised)."""
     n = len(poly)
-    if len(np.unique(poly, axis=0)) != n:
-        raise DataFormatError(path, f"{where}polygon has repeated vertices")
     a, b = poly, np.roll(poly, -1, axis=0)
     i, j = np.triu_indices(n, 2)
     keep = ~((i == 0) & (j == n - 1))  # neighbours share a vertex
@@ -369,10 +423,47 @@ def _check_simple(path: Path, where: str, poly: FloatArray) -> None:
     hit = ok & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
     if np.any(hit):
         k = int(np.flatnonzero(hit)[0])
-        raise DataFormatError(path, f"{where}polygon is self-intersecting: edge {i[k]} crosses edge {j[k]}")
-    area = 0.5 * np.sum(a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1])
-    if abs(area) < 1e-6:
+        return int(i[k]), int(j[k])
+    return None
+
+
+def polygon_is_simple(poly: ArrayLike) -> bool:
+    """True for a polygon ``(N >= 3, 2)`` without repeated vertices, crossing edges or zero area."""
+    p = np.asarray(poly, dtype=float)
+    return (
+        len(p) >= 3
+        and len(np.unique(p, axis=0)) == len(p)
+        and _first_crossing(p) is None
+        and abs(polygon_area(p)) >= 1e-6
+    )
+
+
+def _check_simple(path: Path, where: str, poly: FloatArray) -> None:
+    """Refuse repeated vertices, crossing edges and zero area, naming the edges."""
+    n = len(poly)
+    if len(np.unique(poly, axis=0)) != n:
+        raise DataFormatError(path, f"{where}polygon has repeated vertices")
+    cross = _first_crossing(poly)
+    if cross is not None:
+        raise DataFormatError(
+            path, f"{where}polygon is self-intersecting: edge {cross[0]} crosses edge {cross[1]}"
+        )
+    if abs(polygon_area(poly)) < 1e-6:
         raise DataFormatError(path, f"{where}polygon has zero area")
+
+
+def _line(path: Path, where: str, geometry: Any) -> FloatArray:
+    if not isinstance(geometry, dict) or geometry.get("type") != "LineString":
+        raise DataFormatError(path, f"{where}field 'geometry.type': a street needs a LineString")
+    try:
+        line = np.asarray(geometry.get("coordinates"), dtype=float)
+    except (TypeError, ValueError):
+        line = np.zeros(0)
+    if line.ndim != 2 or line.shape[1:] != (2,) or len(line) < 2 or not np.all(np.isfinite(line)):
+        raise DataFormatError(
+            path, f"{where}field 'geometry.coordinates': a street needs >= 2 finite [x, y] positions"
+        )
+    return line
 
 
 def _point(path: Path, where: str, geometry: Any) -> FloatArray:
@@ -412,6 +503,7 @@ def parse_geojson(data: Any, path: str | Path = "<geojson>") -> RoughMap:
     rings: list[tuple[FloatArray, _BuildingProps, str]] = []
     start: tuple[FloatArray, _StartProps] | None = None
     goal: FloatArray | None = None
+    streets: list[tuple[FloatArray, _StreetProps]] = []
     for i, feat in enumerate(features):
         where = _where(i, feat)
         if not isinstance(feat, dict) or not isinstance(feat.get("properties"), dict):
@@ -421,11 +513,12 @@ def parse_geojson(data: Any, path: str | Path = "<geojson>") -> RoughMap:
             "building": _BuildingProps,
             "start": _StartProps,
             "goal": _GoalProps,
+            "street": _StreetProps,
         }
         model = models.get(kind)
         if model is None:
             raise DataFormatError(
-                path, f"{where}field 'properties.kind': {kind!r} is not one of building, start, goal"
+                path, f"{where}field 'properties.kind': {kind!r} is not one of building, start, goal, street"
             )
         try:
             p = model.model_validate(feat["properties"])
@@ -435,6 +528,8 @@ def parse_geojson(data: Any, path: str | Path = "<geojson>") -> RoughMap:
             rings.append((_ring(path, where, feat.get("geometry")), p, where))  # type: ignore[arg-type]
         elif kind == "start":
             start = (_point(path, where, feat.get("geometry")), p)  # type: ignore[assignment]
+        elif kind == "street":
+            streets.append((_line(path, where, feat.get("geometry")), p))  # type: ignore[arg-type]
         else:
             goal = _point(path, where, feat.get("geometry"))
     if not rings:
@@ -456,6 +551,7 @@ def parse_geojson(data: Any, path: str | Path = "<geojson>") -> RoughMap:
             start = (lonlat_to_local(start[0], origin)[0][0], start[1])
         if goal is not None:
             goal = lonlat_to_local(goal, origin)[0][0]
+        streets = [(lonlat_to_local(line, origin)[0], sp) for line, sp in streets]
     seen: set[str] = set()
     buildings = []
     for ring, p, where in rings:
@@ -477,8 +573,16 @@ def parse_geojson(data: Any, path: str | Path = "<geojson>") -> RoughMap:
         start_pose,
         goal,
         props.name,
-        None if origin is None else (float(origin[0]), float(origin[1])),
+        (float(origin[0]), float(origin[1])) if origin is not None else props.origin_lonlat,
         str(path),
+        {k: v for k, v in (props.model_extra or {}).items() if k in ("license", "source_file", "import")},
+        streets=tuple(
+            Street(street_id=sp.id or f"street/{k}", line_xy=line, highway=sp.highway, name=sp.name,
+                   oneway=sp.oneway)
+            for k, (line, sp) in enumerate(streets)
+        ),
+        attribution=props.attribution,
+        projection=props.projection,
     )
 
 
@@ -509,6 +613,8 @@ def _building(path: Path, where: str, ring: FloatArray, p: _BuildingProps) -> Bu
         sigma_orientation_rad=float(np.deg2rad(p.sigma_orientation_deg)),
         sigma_vertex_m=np.array(sv, dtype=float),
         name=p.name,
+        height_source=p.height_source,
+        sigma_height_m=p.sigma_height_m,
     )
 
 
@@ -544,6 +650,8 @@ def to_geojson(rough: RoughMap) -> dict[str, Any]:
                     "sigma_position_m": b.sigma_position_m,
                     "sigma_orientation_deg": round(float(np.rad2deg(b.sigma_orientation_rad)), 9),
                     "sigma_vertex_m": float(sv[0]) if np.all(sv == sv[0]) else sv.tolist(),
+                    **({"height_source": b.height_source} if b.height_source else {}),
+                    **({"sigma_height_m": b.sigma_height_m} if b.sigma_height_m else {}),
                 },
             }
         )
@@ -569,6 +677,20 @@ def to_geojson(rough: RoughMap) -> dict[str, Any]:
                 "properties": {"kind": "goal"},
             }
         )
+    for st in rough.streets:
+        feats.append(
+            {
+                "type": "Feature",
+                "geometry": {"type": "LineString", "coordinates": st.line_xy.round(3).tolist()},
+                "properties": {
+                    "kind": "street",
+                    "id": st.street_id,
+                    "highway": st.highway,
+                    "name": st.name,
+                    "oneway": st.oneway,
+                },
+            }
+        )
     props: dict[str, Any] = {
         "format": FORMAT_NAME,
         "version": 1,
@@ -578,6 +700,13 @@ def to_geojson(rough: RoughMap) -> dict[str, Any]:
     }
     if rough.origin_lonlat is not None:
         props["origin_lonlat"] = list(rough.origin_lonlat)
+    if rough.attribution:
+        props["attribution"] = rough.attribution
+    if rough.projection:
+        props["projection"] = rough.projection
+    for key in ("license", "source_file", "import"):
+        if key in rough.metadata:
+            props[key] = rough.metadata[key]
     return {"type": "FeatureCollection", "properties": props, "features": feats}
 
 

@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from visnav.errors import ConfigError, check_positive
-from visnav.vision.stereo import DisparityMap, StereoCamera, as_gray_u8
+from visnav.vision.stereo import CameraTilt, DisparityMap, StereoCamera, as_gray_u8
 
 FloatArray = NDArray[np.float64]
 
@@ -138,6 +138,11 @@ class SkylineDetector:
     sigma_d_floor_px : float, default=0.3
     sigma_theta_floor_rad : float, default=0.007
         Floor of the vanishing-point angle's std (~0.4 degrees).
+    pitch_rad, roll_rad : float, default=0
+        Tilt of the camera (:class:`~visnav.vision.stereo.CameraTilt`): the horizon is the image of the
+        level plane, a vanishing point is where a roof skyline meets it and its angle is taken in the
+        level frame, and corners are reported as the level camera sees them (``detect``'s ``tilt``
+        argument overrides it per frame).
     """
 
     def __init__(
@@ -159,8 +164,12 @@ class SkylineDetector:
         sigma_u_px: float = 1.0,
         sigma_d_floor_px: float = 0.3,
         sigma_theta_floor_rad: float = 0.007,
+        pitch_rad: float = 0.0,
+        roll_rad: float = 0.0,
     ) -> None:
         self.camera = camera
+        self.pitch_rad = pitch_rad
+        self.roll_rad = roll_rad
         self.min_sky_intensity = min_sky_intensity
         self.max_sky_std = max_sky_std
         self.texture_window = texture_window
@@ -211,8 +220,11 @@ class SkylineDetector:
         return np.cumprod(cand, axis=0).astype(bool)
 
     # ------------------------------------------------------------------ steps 2-3
-    def detect(self, image: NDArray, disparity: DisparityMap | None = None) -> SkylineResult:
+    def detect(
+        self, image: NDArray, disparity: DisparityMap | None = None, tilt: CameraTilt | None = None
+    ) -> SkylineResult:
         """Sky, skyline profile, vertical skylines (corners, need ``disparity``) and vanishing points."""
+        tilt = tilt if tilt is not None else CameraTilt(self.pitch_rad, self.roll_rad)
         sky = self.sky_mask(image, disparity)
         H, W = sky.shape
         rows = sky.sum(axis=0).astype(np.float64)
@@ -221,22 +233,31 @@ class SkylineDetector:
         b = self.border_px
         jumps = np.flatnonzero(ok[:-1] & ok[1:] & (np.abs(np.diff(rows)) >= self.jump_px))
         jumps = jumps[(jumps >= b) & (jumps < W - 1 - b)]
-        corners = [] if disparity is None else [c for j in jumps if (c := self._corner(j, rows, disparity))]
+        horizon = tilt.horizon_rows(self.camera, np.arange(W))
+        corners = [] if disparity is None else [
+            c for j in jumps if (c := self._corner(j, rows, disparity, horizon, tilt))
+        ]
         segments = self._segments(rows, ok, jumps)
-        cy = self.camera.cy_px
-        segments = [s for s in segments if np.abs(rows[s.u0 : s.u1 + 1] - cy).max() > self.horizon_band_px]
-        vps = [v for s in segments if (v := self._vanishing_point(s)).sigma_rad <= self.max_sigma_theta_rad]
+        segments = [
+            s for s in segments
+            if np.abs(rows[s.u0 : s.u1 + 1] - horizon[s.u0 : s.u1 + 1]).max() > self.horizon_band_px
+        ]
+        vps = [
+            v for s in segments if (v := self._vanishing_point(s, tilt)).sigma_rad <= self.max_sigma_theta_rad
+        ]
         return SkylineResult(sky, skyline, corners, segments, vps)
 
-    def _corner(self, j: int, rows: FloatArray, disp: DisparityMap) -> CornerObservation | None:
-        """Corner at the edge between columns ``j`` and ``j + 1``."""
+    def _corner(
+        self, j: int, rows: FloatArray, disp: DisparityMap, horizon: FloatArray, tilt: CameraTilt
+    ) -> CornerObservation | None:
+        """Corner at the edge between columns ``j`` and ``j + 1`` (as the level camera sees it)."""
         side = -1 if rows[j] < rows[j + 1] else 1  # building on the side with the higher skyline
         top = float(min(rows[j], rows[j + 1]))
         lo, hi = self.corner_window_px
         cols = np.arange(j - hi + 1, j - lo + 2) if side < 0 else np.arange(j + lo, j + hi + 1)
         cols = cols[(cols >= 0) & (cols < disp.shape[1])]
         r0 = int(top) + 3
-        r1 = min(int(top) + 60, int(self.camera.cy_px) + 60, disp.shape[0])
+        r1 = min(int(top) + 60, int(horizon[j]) + 60, disp.shape[0])
         if cols.size == 0 or r1 <= r0:
             return None
         block_d = disp.disparity[r0:r1, cols]
@@ -248,6 +269,10 @@ class SkylineDetector:
         sigma_d = max(self.sigma_d_floor_px, mad / np.sqrt(max(vals.size / 50.0, 1.0)))
         # the texture window widens the non-sky side by half a window: move the edge back
         u = j + 0.5 + side * (self.texture_window // 2)
+        if not tilt.is_level:  # the edge's column where it crosses the horizon, seen level
+            u_h = u + (horizon[j] - top) * np.tan(tilt.roll_rad)
+            ul, _, dl = tilt.to_level(self.camera, u_h, horizon[j], d)
+            u, d = float(ul), float(dl)
         return CornerObservation(u, d, np.diag([self.sigma_u_px**2, sigma_d**2]), top, side)
 
     def _segments(
@@ -300,13 +325,29 @@ class SkylineDetector:
             int(part[0]), int(part[-1]), float(coef[0]), float(coef[1]), cov, float(np.sqrt(np.mean(r * r)))
         )
 
-    def _vanishing_point(self, seg: SkylineSegment) -> VanishingPointObservation:
-        """``theta_vp = atan2(f m, cy - a)`` modulo pi, with its std from the fit covariance."""
-        f = self.camera.focal_px
-        N, X = f * seg.slope, self.camera.cy_px - seg.a_px
-        theta = float(np.arctan2(N, X) % np.pi)
+    def _vanishing_point(
+        self, seg: SkylineSegment, tilt: CameraTilt | None = None
+    ) -> VanishingPointObservation:
+        """``theta_vp = atan2(f m, cy - a)`` modulo pi (level camera), with its std from the fit covariance.
+
+        With a tilt, the skyline ``v = a + m (u - cx)`` meets the horizon line at the vanishing point; its
+        ray, rotated to the level frame (``R^T K^-1 p``), gives ``theta_vp = atan2(Z, X)`` modulo pi."""
+        f, cam = self.camera.focal_px, self.camera
+        N, X = f * seg.slope, cam.cy_px - seg.a_px
         q = N * N + X * X
-        J = np.array([N / q, f * X / q])  # d theta / d(a, m)
+        J = np.array([N / q, f * X / q])  # d theta / d(a, m) (level formula; the tilt barely changes it)
         sigma = float(np.sqrt(max(J @ seg.cov @ J, 0.0) + self.sigma_theta_floor_rad**2))
-        u_vp = self.camera.cx_px + X / seg.slope if seg.slope != 0 else float("inf")
+        if tilt is None or tilt.is_level:
+            theta = float(np.arctan2(N, X) % np.pi)
+            u_vp = cam.cx_px + X / seg.slope if seg.slope != 0 else float("inf")
+            return VanishingPointObservation(theta, sigma, float(u_vp), seg)
+        h = tilt.horizon_rows(cam, np.array([cam.cx_px - 100.0, cam.cx_px + 100.0]))
+        far = [cam.cx_px + 100.0, seg.a_px + 100.0 * seg.slope, 1.0]
+        sky_line = np.cross([cam.cx_px, seg.a_px, 1.0], far)
+        hor_line = np.cross([cam.cx_px - 100.0, h[0], 1.0], [cam.cx_px + 100.0, h[1], 1.0])
+        vp = np.cross(sky_line, hor_line)
+        ray = np.array([(vp[0] - cam.cx_px * vp[2]) / f, (vp[1] - cam.cy_px * vp[2]) / f, vp[2]])
+        lev = tilt.R.T @ ray
+        theta = float(np.arctan2(lev[2], lev[0]) % np.pi)
+        u_vp = cam.cx_px + f * lev[0] / lev[2] if abs(lev[2]) > 1e-12 else float("inf")
         return VanishingPointObservation(theta, sigma, float(u_vp), seg)

@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 from visnav.errors import ConfigError, check_positive
 
 __all__ = [
+    "CameraTilt",
     "DisparityMap",
     "SADStereo",
     "SGBMStereo",
@@ -105,6 +106,72 @@ class StereoCamera:
         if n.shape != (2,) or not np.all(np.isfinite(n)) or offset_m == 0 or not np.isfinite(offset_m):
             raise ConfigError("vertical_plane_line needs a finite normal (n_x, n_z) and a non-zero offset")
         return float(self.fb * n[1] / offset_m), float(self.baseline_m * n[0] / offset_m)
+
+
+@dataclass(frozen=True)
+class CameraTilt:
+    """Pitch and roll of a stereo head against the level (gravity) frame, both cameras alike.
+
+    ``R = Rz(roll) Rx(pitch)`` takes level-frame coordinates (x right, y down, z forward, camera at the
+    origin) to the tilted camera's; positive pitch raises the optical axis (the horizon moves down in the
+    image), positive roll turns the image clockwise as seen from behind the camera. A rectified pair
+    stays rectified (the baseline is the tilted x axis). Used by the horizon, the height cut of the walls
+    and the vanishing points, and to bring corner and wall samples to the level frame the map models use.
+    """
+
+    pitch_rad: float = 0.0
+    roll_rad: float = 0.0
+
+    @property
+    def is_level(self) -> bool:
+        return abs(self.pitch_rad) < 1e-12 and abs(self.roll_rad) < 1e-12
+
+    @property
+    def R(self) -> FloatArray:
+        cp, sp = np.cos(self.pitch_rad), np.sin(self.pitch_rad)
+        cr, sr = np.cos(self.roll_rad), np.sin(self.roll_rad)
+        Rx = np.array([[1.0, 0.0, 0.0], [0.0, cp, sp], [0.0, -sp, cp]])
+        Rz = np.array([[cr, sr, 0.0], [-sr, cr, 0.0], [0.0, 0.0, 1.0]])
+        return Rz @ Rx
+
+    def horizon_rows(self, camera: StereoCamera, u_px: NDArray) -> FloatArray:
+        """Image row of the horizon (level directions) at raw columns ``u_px``."""
+        if self.is_level:
+            return np.full(np.shape(u_px), camera.cy_px, dtype=float)
+        R = self.R
+        # the horizon is the image of the level plane y = 0: its normal in the tilted frame is R e_y
+        n = R @ np.array([0.0, 1.0, 0.0])
+        f = camera.focal_px
+        x = (np.asarray(u_px, dtype=float) - camera.cx_px) / f
+        # n . (x, y, 1) = 0  ->  y = -(n_x x + n_z) / n_y
+        return camera.cy_px + f * (-(n[0] * x + n[2]) / n[1])
+
+    def to_level(self, camera: StereoCamera, u_px: NDArray, v_px: NDArray, d_px: NDArray) -> tuple[
+        FloatArray, FloatArray, FloatArray
+    ]:
+        """Pixels ``(u, v, d)`` of the tilted camera as the level camera at the same centre sees them:
+        ``(u, v, d)`` of ``R^T`` times the triangulated point (``d`` from the level depth)."""
+        u, v, d = (np.asarray(a, dtype=float) for a in (u_px, v_px, d_px))
+        if self.is_level:
+            return u, v, d
+        f = camera.focal_px
+        z = camera.fb / np.maximum(d, 1e-9)
+        pts = np.stack([(u - camera.cx_px) * z / f, (v - camera.cy_px) * z / f, z], axis=-1)
+        lev = pts @ self.R  # rows: R^T p
+        zl = np.maximum(lev[..., 2], 1e-9)
+        return camera.cx_px + f * lev[..., 0] / zl, camera.cy_px + f * lev[..., 1] / zl, camera.fb / zl
+
+    def height_above_camera_m(self, camera: StereoCamera, u_px: NDArray, v_px: NDArray,
+                              d_px: NDArray) -> FloatArray:
+        """Height of triangulated pixels above the camera centre in the level frame [m] (up positive)."""
+        u, v, d = (np.asarray(a, dtype=float) for a in (u_px, v_px, d_px))
+        f = camera.focal_px
+        z = camera.fb / np.maximum(d, 1e-9)
+        if self.is_level:
+            return -(v - camera.cy_px) * z / f
+        R = self.R
+        x, y = (u - camera.cx_px) * z / f, (v - camera.cy_px) * z / f
+        return -(R[0, 1] * x + R[1, 1] * y + R[2, 1] * z)
 
 
 @dataclass(frozen=True)

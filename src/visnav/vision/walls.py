@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 from scipy import ndimage
 
 from visnav.errors import ConfigError, check_non_negative, check_positive
-from visnav.vision.stereo import DisparityMap, StereoCamera
+from visnav.vision.stereo import CameraTilt, DisparityMap, StereoCamera
 
 __all__ = ["WallExtractor", "WallObservation", "fit_disparity_line"]
 
@@ -161,6 +161,10 @@ class WallExtractor:
     disparity_bias_px : float, default=0.1
         Standard deviation of an error common to the whole wall (sub-pixel locking of block matching,
         rectification); added to the variance of ``alpha``.
+    pitch_rad, roll_rad : float, default=0
+        Tilt of the head (:class:`~visnav.vision.stereo.CameraTilt`): the height cut is made in the level
+        frame and each column sample is brought to the level camera before the line fit (``extract``'s
+        ``tilt`` argument overrides it per frame).
     """
 
     def __init__(
@@ -183,6 +187,8 @@ class WallExtractor:
         sigma_floor_px: float = 0.05,
         column_correlation_px: float = 9.0,
         disparity_bias_px: float = 0.1,
+        pitch_rad: float = 0.0,
+        roll_rad: float = 0.0,
     ) -> None:
         self.camera = camera
         self.min_disparity_px = min_disparity_px
@@ -201,6 +207,8 @@ class WallExtractor:
         self.sigma_floor_px = sigma_floor_px
         self.column_correlation_px = column_correlation_px
         self.disparity_bias_px = disparity_bias_px
+        self.pitch_rad = pitch_rad
+        self.roll_rad = roll_rad
         self._check()
 
     def _check(self) -> None:
@@ -225,21 +233,28 @@ class WallExtractor:
             raise ConfigError(f"max_gap_px ({self.max_gap_px}) must be >= 1")
 
     # -- step 1-2: regions ------------------------------------------------------------------------
-    def candidates(self, disparity: DisparityMap) -> NDArray[np.bool_]:
-        """Pixels that may belong to a building: valid, near enough, above the ground (if known)."""
+    def candidates(self, disparity: DisparityMap, tilt: CameraTilt | None = None) -> NDArray[np.bool_]:
+        """Pixels that may belong to a building: valid, near enough, above the ground (if known; the
+        height is taken in the level frame of ``tilt``)."""
         d = disparity.disparity
         mask = disparity.valid & (d >= max(self.min_disparity_px, 1e-6))
         if self.camera_height_m is not None:
+            tilt = self._tilt(tilt)
             rows = np.arange(d.shape[0], dtype=np.float64)[:, None]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                y_down = (rows - self.camera.cy_px) * self.camera.baseline_m / np.where(mask, d, 1.0)
-            mask &= (self.camera_height_m - y_down) >= self.min_height_m
+            cols = np.arange(d.shape[1], dtype=np.float64)[None, :]
+            up = tilt.height_above_camera_m(self.camera, cols, rows, np.where(mask, d, 1.0))
+            mask &= (self.camera_height_m + up) >= self.min_height_m
         return mask
 
-    def regions(self, disparity: DisparityMap) -> tuple[NDArray[np.int32], int]:
+    def _tilt(self, tilt: CameraTilt | None) -> CameraTilt:
+        return tilt if tilt is not None else CameraTilt(self.pitch_rad, self.roll_rad)
+
+    def regions(
+        self, disparity: DisparityMap, tilt: CameraTilt | None = None
+    ) -> tuple[NDArray[np.int32], int]:
         """Label image of building regions (0 = none) and the number of labels."""
         d = disparity.disparity.astype(np.float64)
-        mask = self.candidates(disparity)
+        mask = self.candidates(disparity, tilt)
         cut = np.zeros_like(mask)
         jump_u = (np.abs(np.diff(d, axis=1)) > self.jump_px) & mask[:, 1:] & mask[:, :-1]
         jump_v = (np.abs(np.diff(d, axis=0)) > self.jump_px) & mask[1:, :] & mask[:-1, :]
@@ -271,16 +286,20 @@ class WallExtractor:
 
     # -- step 3-4: walls --------------------------------------------------------------------------
     def extract(
-        self, disparity: DisparityMap, rng: np.random.Generator | None = None
+        self, disparity: DisparityMap, rng: np.random.Generator | None = None, tilt: CameraTilt | None = None
     ) -> list[WallObservation]:
         """Walls of all building regions, sorted by column span (left to right).
 
         ``rng`` drives the RANSAC hypotheses (default: ``np.random.default_rng(0)``, deterministic).
+        With a ``tilt`` (or the constructor's pitch/roll), each column's median sample ``(u, v_mid, d)``
+        is moved to the level camera (:meth:`CameraTilt.to_level`) before the fit, so ``(alpha, beta)``
+        are the level camera's, as the map's wall model predicts them.
         """
         if not isinstance(disparity, DisparityMap):
             raise ConfigError(f"extract needs a DisparityMap, got {type(disparity).__name__}")
         rng = np.random.default_rng(0) if rng is None else rng
-        labels, n = self.regions(disparity)
+        tilt = self._tilt(tilt)
+        labels, n = self.regions(disparity, tilt)
         walls: list[WallObservation] = []
         for region, sl in enumerate(ndimage.find_objects(labels), start=1):
             if sl is None:
@@ -288,6 +307,13 @@ class WallExtractor:
             cols, dcol, top, bottom = self._column_samples(
                 disparity.disparity[sl], labels[sl] == region, sl[0].start, sl[1].start
             )
+            if not tilt.is_level and cols.size:
+                u_l, _, d_l = tilt.to_level(self.camera, cols, 0.5 * (top + bottom), dcol)
+                order = np.argsort(u_l)
+                cols, dcol = np.rint(u_l[order]).astype(np.int64), d_l[order]
+                top, bottom = top[order], bottom[order]
+                cols, first = np.unique(cols, return_index=True)
+                dcol, top, bottom = dcol[first], top[first], bottom[first]
             walls.extend(self._ransac_walls(region, cols, dcol, top, bottom, rng))
             if len(walls) >= self.max_walls:
                 break

@@ -1,0 +1,236 @@
+"""Global start on a rough map: a particle filter over ``(x, y, theta)`` that hands over to the EKF.
+
+The paper's EKF needs a prior of about 10 m / 10 deg. From a much wider one (e.g. 50 m and any heading)
+:class:`GlobalStart` keeps ``n_particles`` pose hypotheses (Thrun, Burgard & Fox, *Probabilistic
+Robotics*, 2005, Table 8.2, "MCL"):
+
+* **prediction**: each particle moves by the odometry increment ``(ds, dtheta)`` plus a draw of the
+  odometry noise (``sigma_d^2 |ds|``, ``sigma_theta^2 |ds|``, the slip model of
+  :class:`visnav.localization.motion.SlipOdometryModel`, inflated by ``noise_inflation`` so that the
+  particles cover the posterior);
+* **weighting**: the walls of the frame (``d = alpha + beta (u - cx)``) give an observed disparity in
+  ``n_columns`` image columns; each particle predicts the disparity ``f b / Z`` of the nearest map wall
+  along every column's ray (one vectorised ray cast for all particles and columns against the map's
+  walls within reach). The log-likelihood per column is a Gaussian in disparity of std
+  ``sigma_d_px + rel_sigma * d`` mixed with a uniform outlier share ``outlier`` (trees, vehicles and
+  buildings the map does not hold, and the map's own errors); particles inside a building get none;
+* **resampling**: systematic, when the effective sample size falls below half the particles;
+* **hand-over**: when the particles' position spread (largest std) is below ``handover_std_m`` and the
+  heading spread below ``handover_std_deg``, :meth:`estimate` gives the mean and covariance with which the
+  EKF (:class:`~visnav.localization.localizer.RoughMapLocalizer`) starts.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from visnav.errors import ConfigError, check_positive
+from visnav.geometry import wrap_angle
+from visnav.maps.rough_map import RoughMap
+from visnav.vision.stereo import StereoCamera
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["GlobalStart", "GlobalStartEstimate"]
+
+
+@dataclass(frozen=True)
+class GlobalStartEstimate:
+    """Mean ``(x, y, theta)``, covariance (3, 3), and whether the particles have converged."""
+
+    mean: FloatArray
+    cov: FloatArray
+    converged: bool
+    n_effective: float
+
+
+@dataclass
+class GlobalStart:
+    """Monte Carlo localisation from a wide prior (see the module docstring)."""
+
+    rough_map: RoughMap
+    camera: StereoCamera
+    n_particles: int = 3000
+    n_columns: int = 40
+    sigma_d_px: float = 0.5
+    rel_sigma: float = 0.1
+    outlier: float = 0.3
+    distance_std_m_per_sqrt_m: float = 0.05
+    yaw_std_rad_per_sqrt_m: float = 0.02
+    noise_inflation: float = 2.0
+    handover_std_m: float = 2.5
+    handover_std_deg: float = 4.0
+    max_range_m: float = 80.0
+    particles: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    log_w: FloatArray = field(default_factory=lambda: np.zeros(0))
+
+    def __post_init__(self) -> None:
+        if self.n_particles < 10:
+            raise ConfigError(f"n_particles ({self.n_particles}) must be >= 10")
+        for name in ("sigma_d_px", "handover_std_m", "handover_std_deg", "max_range_m"):
+            check_positive(name, getattr(self, name))
+        if not 0.0 < self.outlier < 1.0:
+            raise ConfigError(f"outlier ({self.outlier}) must be in (0, 1)")
+        self._segs = self.rough_map.segments()
+        self._polys = [b.polygon_xy for b in self.rough_map.buildings]
+
+    # ------------------------------------------------------------------ state
+    def start(
+        self,
+        centre_xy: Sequence[float],
+        radius_m: float,
+        rng: np.random.Generator,
+        heading_rad: float | None = None,
+        heading_halfwidth_rad: float = np.pi,
+    ) -> None:
+        """Particles uniform in the disc of ``radius_m`` about ``centre_xy`` (outside the buildings) and
+        uniform in heading within ``heading_halfwidth_rad`` of ``heading_rad`` (any heading by default)."""
+        check_positive("radius_m", radius_m)
+        n = self.n_particles
+        pts = np.zeros((0, 2))
+        for _ in range(20):
+            r = radius_m * np.sqrt(rng.random(2 * n))
+            a = rng.uniform(-np.pi, np.pi, 2 * n)
+            cand = np.asarray(centre_xy, dtype=float) + np.column_stack([r * np.cos(a), r * np.sin(a)])
+            pts = np.vstack([pts, cand[~self._inside(cand)]])
+            if len(pts) >= n:
+                break
+        if len(pts) < n:
+            raise ConfigError("the start region lies inside buildings: no free space for particles")
+        h0 = 0.0 if heading_rad is None else heading_rad
+        th = h0 + rng.uniform(-heading_halfwidth_rad, heading_halfwidth_rad, n)
+        self.particles = np.column_stack([pts[:n], wrap_angle(th)])
+        self.log_w = np.full(n, -np.log(n))
+
+    def _inside(self, pts: FloatArray) -> NDArray[np.bool_]:
+        from matplotlib.path import Path as MplPath
+
+        out = np.zeros(len(pts), dtype=bool)
+        for p in self._polys:
+            lo, hi = p.min(axis=0), p.max(axis=0)
+            near = np.all((pts >= lo) & (pts <= hi), axis=1)
+            if near.any():
+                out[near] |= MplPath(p).contains_points(pts[near])
+        return out
+
+    # ------------------------------------------------------------------ filter
+    def predict(self, ds_m: float, dtheta_rad: float, rng: np.random.Generator) -> None:
+        """Move every particle by the odometry increment plus a draw of the (inflated) slip noise."""
+        n = len(self.particles)
+        k = self.noise_inflation
+        a = abs(ds_m)
+        ds = ds_m + k * self.distance_std_m_per_sqrt_m * np.sqrt(a) * rng.standard_normal(n)
+        dth = dtheta_rad + k * self.yaw_std_rad_per_sqrt_m * np.sqrt(a) * rng.standard_normal(n)
+        th = self.particles[:, 2]
+        mid = th + 0.5 * dth
+        self.particles = np.column_stack(
+            [
+                self.particles[:, 0] + ds * np.cos(mid),
+                self.particles[:, 1] + ds * np.sin(mid),
+                wrap_angle(th + dth),
+            ]
+        )
+
+    def observed_columns(self, walls: Sequence[Any]) -> tuple[FloatArray, FloatArray]:
+        """``(u - cx, d)`` of up to ``n_columns`` columns spread over the observed walls."""
+        cam = self.camera
+        u_all = np.linspace(-cam.cx_px + 2, cam.width_px - 1 - cam.cx_px - 2, self.n_columns)
+        us, ds = [], []
+        for u in u_all:
+            for w in walls:
+                if w.u_min <= u <= w.u_max:
+                    d = w.alpha + w.beta * u
+                    if d > 0:
+                        us.append(u)
+                        ds.append(d)
+                    break
+        return np.array(us), np.array(ds)
+
+    def predicted_disparity(self, u: FloatArray) -> FloatArray:
+        """``(P, C)`` disparity of the nearest map wall along each column's ray from every particle."""
+        cam = self.camera
+        p = self.particles
+        c = np.array([p[:, :2].min(axis=0) - self.max_range_m, p[:, :2].max(axis=0) + self.max_range_m])
+        segs = self._segs
+        keep = (
+            (np.maximum(segs[:, 0], segs[:, 2]) >= c[0, 0])
+            & (np.minimum(segs[:, 0], segs[:, 2]) <= c[1, 0])
+            & (np.maximum(segs[:, 1], segs[:, 3]) >= c[0, 1])
+            & (np.minimum(segs[:, 1], segs[:, 3]) <= c[1, 1])
+        )
+        segs = segs[keep]
+        out = np.zeros((len(p), u.size))
+        if segs.size == 0 or u.size == 0:
+            return out
+        q, e = segs[:, :2], segs[:, 2:] - segs[:, :2]
+        step = max(1, 200_000 // max(1, u.size * len(segs)))
+        k = -u / cam.focal_px  # robot-frame lateral slope of each column's ray (left positive)
+        for s0 in range(0, len(p), step):
+            pp = p[s0 : s0 + step]
+            ct, st = np.cos(pp[:, 2])[:, None], np.sin(pp[:, 2])[:, None]
+            dx = ct - st * k[None, :]  # (B, C) ray direction per unit depth
+            dy = st + ct * k[None, :]
+            qo = q[None, None] - pp[:, None, None, :2]  # (B, 1, M, 2)
+            den = dx[..., None] * e[None, None, :, 1] - dy[..., None] * e[None, None, :, 0]
+            ok = np.abs(den) > 1e-12
+            sd = np.where(ok, den, 1.0)
+            z = (qo[..., 0] * e[None, None, :, 1] - qo[..., 1] * e[None, None, :, 0]) / sd
+            t = (qo[..., 0] * dy[..., None] - qo[..., 1] * dx[..., None]) / sd
+            z = np.where(ok & (z > 0.5) & (t >= 0) & (t <= 1), z, np.inf).min(axis=-1)
+            out[s0 : s0 + step] = np.where(np.isfinite(z) & (z <= self.max_range_m), cam.fb / z, 0.0)
+        return out
+
+    def update(self, walls: Sequence[Any]) -> int:
+        """Weight the particles by the frame's walls; resample when needed. Returns the columns used."""
+        u, d_obs = self.observed_columns(walls)
+        if u.size == 0:
+            return 0
+        d_pred = self.predicted_disparity(u)
+        sig = self.sigma_d_px + self.rel_sigma * d_obs[None, :]
+        r = (d_pred - d_obs[None, :]) / sig
+        gauss = np.exp(-0.5 * r * r) / (np.sqrt(2 * np.pi) * sig)
+        d_span = max(float(d_obs.max()) * 2.0, 10.0)
+        lik = (1 - self.outlier) * gauss + self.outlier / d_span
+        ll = np.log(lik).sum(axis=1)
+        ll[self._inside(self.particles[:, :2])] = -np.inf
+        self.log_w = self.log_w + ll
+        m = np.max(self.log_w)
+        if not np.isfinite(m):
+            self.log_w = np.full(len(self.particles), -np.log(len(self.particles)))
+            return int(u.size)
+        self.log_w -= m + np.log(np.exp(self.log_w - m).sum())
+        if self.n_effective() < 0.5 * len(self.particles):
+            self._resample()
+        return int(u.size)
+
+    def n_effective(self) -> float:
+        w = np.exp(self.log_w)
+        return float(1.0 / np.sum(w * w))
+
+    def _resample(self) -> None:
+        n = len(self.particles)
+        w = np.exp(self.log_w)
+        pos = (np.arange(n) + 0.5) / n  # deterministic systematic grid (no extra random draw)
+        idx = np.minimum(np.searchsorted(np.cumsum(w), pos), n - 1)
+        self.particles = self.particles[idx]
+        self.log_w = np.full(n, -np.log(n))
+
+    def estimate(self) -> GlobalStartEstimate:
+        """Weighted mean (circular in heading), covariance, convergence flag."""
+        w = np.exp(self.log_w)
+        w = w / w.sum()
+        p = self.particles
+        th = float(np.arctan2(w @ np.sin(p[:, 2]), w @ np.cos(p[:, 2])))
+        mean = np.array([w @ p[:, 0], w @ p[:, 1], th])
+        e = p - mean
+        e[:, 2] = wrap_angle(e[:, 2])
+        cov = (e * w[:, None]).T @ e
+        cov = 0.5 * (cov + cov.T)
+        pos_std = float(np.sqrt(np.linalg.eigvalsh(cov[:2, :2]).max()))
+        conv = pos_std < self.handover_std_m and np.rad2deg(np.sqrt(cov[2, 2])) < self.handover_std_deg
+        return GlobalStartEstimate(mean, cov, bool(conv), self.n_effective())
