@@ -89,11 +89,14 @@ def main() -> None:
     print(f"ate_rmse_m_mean={ate_ekf:.3f}")
     print(f"ate_rmse_odometry_m_mean={ate_dr:.3f}")
     print(f"ate_ratio_ekf_over_dead_reckoning={ate_ekf / ate_dr:.3f}")
-    print(f"nees_mean={values.mean():.3f}")
+    # Bar-Shalom: each frame's run average against the per-step band chi2(N dof)/N (fraction inside,
+    # expected 95%), and the average over runs and frames against its own band chi2(N T dof)/(N T)
+    print(f"nees_step_band_95={ct.band[0]:.3f},{ct.band[1]:.3f}")
+    print(f"nees_fraction_of_frames_in_step_band={ct.fraction_inside:.3f}")
     print(f"nees_median_of_frame_means={np.median(ct.mean):.3f}")
-    print(f"nees_band_95={ct.band[0]:.3f},{ct.band[1]:.3f}")
-    print(f"nees_mean_inside_band={ct.band[0] <= values.mean() <= ct.band[1]}")
-    print(f"nees_fraction_of_frames_in_band={ct.fraction_inside:.3f}")
+    print(f"nees_time_average={ct.time_average:.3f}")
+    lo, hi = ct.time_average_band
+    print(f"nees_time_average_band_95={lo:.3f},{hi:.3f} inside={ct.time_average_inside}")
     nis = nis_summary({k: np.concatenate([r[3][k] for r in rr]) for k in NIS_DOF})
     for k in NIS_DOF:
         if f"nis_mean_{k}" in nis:

@@ -40,14 +40,33 @@ def test_rough_world_differs_from_the_map_by_its_uncertainty():
     assert np.any(off != 0)
 
 
-def test_route_odometry_drifts_from_ground_truth():
+def test_route_odometry_drifts_as_its_slip_model_says():
+    """Dead reckoning's final heading error over 40 laps of the campus has the std the encoder model's
+    random slip predicts (0.01 rad per sqrt(m): 0.117 rad over the 136 m lap), zero mean, and the final
+    position error has the spread of the slip's along-track part plus the heading walk (within 20%)."""
     from visnav.estimation.motion import integrate_odometry
+    from visnav.geometry import wrap_angle
+    from visnav.sim.campus import campus_encoder_errors
 
-    r = simulate_route(campus_waypoints(), np.random.default_rng(1), frame_every_m=4.0)
+    errors = campus_encoder_errors()
+    e_th, e_xy, lengths = [], [], []
+    for k in range(40):
+        r = simulate_route(campus_waypoints(), np.random.default_rng([1, k]), frame_every_m=4.0)
+        gt = r.ground_truth.poses
+        dr = integrate_odometry(r.odometry, gt[0]).poses
+        e_th.append(float(wrap_angle(dr[-1, 2] - gt[-1, 2])))
+        e_xy.append(dr[-1, :2] - gt[-1, :2])
+        lengths.append(float(np.hypot(*np.diff(gt[:, :2], axis=0).T).sum()))
     assert len(r.frame_steps) > 20
-    dr = integrate_odometry(r.odometry, r.ground_truth.poses[0])
-    err = np.hypot(*(dr.poses[-1, :2] - r.ground_truth.poses[-1, :2]))
-    assert 0.01 < err < 20.0
+    L = float(np.mean(lengths))
+    sigma_th = errors.yaw_noise_std_rad_per_sqrt_m * np.sqrt(L)
+    e_th = np.array(e_th)
+    assert abs(e_th.mean()) < 3 * sigma_th / np.sqrt(len(e_th))  # no systematic yaw error in this model
+    assert 0.8 < e_th.std() / sigma_th < 1.25
+    # a random walk of the heading over a closed loop moves the end point by the heading error at each
+    # point times its distance to the end: ~ sigma_th * L / sqrt(3), and more through the along-track part
+    spread = np.sqrt(np.mean(np.sum(np.square(e_xy), axis=1)))
+    assert 0.15 * sigma_th * L < spread < 1.5 * sigma_th * L
 
 
 def test_cli_campus_smoke(tmp_path):
@@ -58,8 +77,11 @@ def test_cli_campus_smoke(tmp_path):
         main(["localize", "--world", "campus", "--max-frames", "4", "--out", str(out)])
     assert info.value.code == 0
     m = json.loads((out / "metrics.json").read_text())
-    for key in ("table1", "final_std_m_m_deg", "ate_rmse_m", "ate_rmse_odometry_m", "nees_mean", "nees_band"):
+    for key in ("table1", "final_std_m_m_deg", "ate_rmse_m", "ate_rmse_odometry_m", "nees_time_average",
+                "nees_time_average_band", "nees_step_band"):
         assert key in m
+    lo, hi = m["nees_time_average_band"]  # chi2(3 T)/T of the whole-run average, not the one-sample band
+    assert 0 < lo < 3 < hi and hi - lo < 9.35 - 0.22
     assert [r["feature"] for r in m["table1"]][0] == "initial"
     for kind in ("wall", "vanishing_point", "corner"):  # per-feature NIS with its chi-square band
         assert m[f"nis_count_{kind}"] > 0 and len(m[f"nis_band_{kind}"]) == 2

@@ -123,7 +123,8 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
                 "true pose inside 95% ellipse": m["true_pose_inside_95"],
                 "route ATE RMSE [m]": m["ate_rmse_m"],
                 "dead reckoning ATE RMSE [m]": m["ate_rmse_odometry_m"],
-                "NEES mean": m["nees_mean"],
+                "NEES time average": m["nees_time_average"],
+                "NEES time-average band": "[{:.3g}, {:.3g}]".format(*m["nees_time_average_band"]),
             },
         )
 

@@ -397,6 +397,7 @@ class RoughMapLocalizer:
         n = np.array([-np.sin(w.theta_b_rad), np.cos(w.theta_b_rad)])
         rho0 = w.rho_m - float(n @ c)
         sig = float(np.sqrt(np.mean(b.sigma_vertex_m**2)))
+        sig_dir = self._wall_direction_sigma(w)
 
         def make(pose: FloatArray) -> MeasurementModel:
             return WallModel(
@@ -408,18 +409,33 @@ class RoughMapLocalizer:
                 cov=cov * self.wall_cov_scale,
                 sigma_rho_m=sig,
                 at_robot=pose,
+                sigma_dir_rad=sig_dir,
+                midpoint_rel_xy=w.midpoint_xy - c,
             )
 
         return _Candidate(w.wall_id, w.building, z, make)
+
+    def _wall_direction_sigma(self, w: MapWall) -> float:
+        """Std of a map wall's own direction from its end vertices' independent errors: the two ends'
+        perpendicular errors (each ``sigma_v``) over the length, ``sqrt(2) sigma_v / L`` [rad]."""
+        b = self.rough_map.buildings[w.building]
+        sv = float(np.sqrt(np.mean(b.sigma_vertex_m**2)))
+        return float(np.sqrt(2.0) * sv / max(w.length_m, 1.0))
+
+    def _vp_model(self, obs: Any, w: MapWall) -> VanishingPointModel:
+        """The VP model of observation ``obs`` paired with map wall ``w``: the skyline fit's variance
+        (times ``vp_var_scale``) plus the map wall's own direction variance (per-vertex noise)."""
+        s2 = float(obs.sigma_rad) ** 2 * self.vp_var_scale + self._wall_direction_sigma(w) ** 2
+        return VanishingPointModel(sigma_rad=float(np.sqrt(s2)))
 
     def update_vanishing_points(self, vps: Sequence[Any]) -> FeatureUpdate:
         """Fuse vanishing points (``theta_vp_rad``, ``sigma_rad``): ``z = pi/2 + theta_b - theta_vp``."""
         vis = self.visible_walls(self.pose)
         cands = []
         for obs in vps:
-            model = VanishingPointModel(sigma_rad=float(obs.sigma_rad) * np.sqrt(self.vp_var_scale))
             row = []
             for w in vis:
+                model = self._vp_model(obs, w)
                 z = VanishingPointModel.measurement(w.theta_b_rad, float(obs.theta_vp_rad))
                 row.append(_Candidate(w.wall_id, w.building, z, cast(_MakeModel, lambda pose, m=model: m)))
             cands.append(row)
@@ -487,11 +503,13 @@ class RoughMapLocalizer:
             out["wall"].append(row)
         seen: dict[tuple[int, int], MapWall] = {}
         for w in rough:  # one VP candidate per building and wall direction (mod pi)
-            seen.setdefault((w.building, int(round(np.rad2deg(w.theta_b_rad % np.pi))) % 180), w)
+            key = (w.building, int(round(np.rad2deg(w.theta_b_rad % np.pi))) % 180)
+            if key not in seen or w.length_m > seen[key].length_m:  # the longest: the surest direction
+                seen[key] = w
         for i, obs in enumerate(vps):
-            model = VanishingPointModel(sigma_rad=float(obs.sigma_rad) * np.sqrt(self.vp_var_scale))
             row = []
             for w in seen.values():
+                model = self._vp_model(obs, w)
                 z = VanishingPointModel.measurement(w.theta_b_rad, float(obs.theta_vp_rad))
                 make = cast(_MakeModel, lambda pose, m=model: m)
                 row.append(Pairing(i, w.wall_id, w.building, z, make, "vanishing_point"))

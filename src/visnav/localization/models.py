@@ -82,6 +82,12 @@ class WallModel:
         Extra independent error of the wall's offset (the map's per-vertex uncertainty) [m].
     at_robot : array of shape (3,), optional
         Pose where ``sigma_rho_m`` is propagated into ``noise_cov`` (the current estimate).
+    sigma_dir_rad : float, default=0
+        Independent error of the wall's own direction, a rotation about its midpoint (per-vertex map
+        noise ``sigma_v`` on a wall of length ``L`` gives ``sqrt(2) sigma_v / L``), propagated at
+        ``at_robot`` (needs ``midpoint_rel_xy``).
+    midpoint_rel_xy : array of shape (2,), optional
+        The wall's midpoint relative to the building centroid [m].
     """
 
     focal_px: float
@@ -92,6 +98,8 @@ class WallModel:
     cov: FloatArray
     sigma_rho_m: float = 0.0
     at_robot: FloatArray | None = None
+    sigma_dir_rad: float = 0.0
+    midpoint_rel_xy: FloatArray | None = None
     dim: int = 2
     landmark_dim: int = 3
 
@@ -146,6 +154,23 @@ class WallModel:
                 / rho**2
             )
             R = R + self.sigma_rho_m**2 * np.outer(j, j)
+        if self.sigma_dir_rad > 0 and self.at_robot is not None and self.midpoint_rel_xy is not None:
+            robot = np.asarray(self.at_robot, dtype=float)
+            m = np.asarray(self.midpoint_rel_xy, dtype=float)
+            eps = 1e-4
+
+            def h(delta: float) -> FloatArray:
+                th = self.theta_b_rad + delta
+                n = np.array([-np.sin(th), np.cos(th)])
+                moved = WallModel(focal_px=self.focal_px, baseline_m=self.baseline_m, theta_b_rad=th,
+                                  rho0_m=float(n @ m), centroid_xy=self.centroid_xy, cov=self.cov)
+                return moved.predict(robot, None)
+
+            try:
+                j = (h(eps) - h(-eps)) / (2 * eps)
+            except ValueError:
+                return R
+            R = R + self.sigma_dir_rad**2 * np.outer(j, j)
         return R
 
 

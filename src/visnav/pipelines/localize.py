@@ -424,9 +424,13 @@ def route_montecarlo(n_runs: int, seed: int = 0, **kwargs: Any) -> dict[str, Any
     return {
         "n_runs": n_runs,
         "n_frames": n,
-        "nees_mean": float(values.mean()),
-        "nees_band": list(ct.band),
-        "nees_fraction_of_frames_in_band": ct.fraction_inside,
+        # Bar-Shalom: per frame, the run average against chi2(N dof)/N, and the share of frames inside;
+        # the average over runs and frames against its own band chi2(N T dof)/(N T)
+        "nees": ct.summary(),
+        "nees_time_average": ct.time_average,
+        "nees_time_average_band": list(ct.time_average_band),
+        "nees_step_band": list(ct.band),
+        "nees_fraction_of_frames_in_step_band": ct.fraction_inside,
         "ate_rmse_m_mean": float(np.mean(ates)),
         "ate_rmse_odometry_m_mean": float(np.mean(ates_dr)),
         **nis_summary({k: np.concatenate(v) for k, v in nis.items()}),
@@ -491,14 +495,19 @@ def run_campus(
     write_tum(folder / "trajectory_odom.tum", rr.dead_reckoning)
     plot_route(folder / "route.png", rough, rr)
     metrics: dict[str, Any] = {"seed": seed, **_table1_metrics(t1)}
-    band = chi2_band(3, 1)
+    ct = consistency_test(rr.frame_nees[None, :], dof=3)
     metrics.update(
         {
             "ate_rmse_m": rr.ate_rmse_m,
             "ate_rmse_odometry_m": rr.ate_rmse_odometry_m,
-            "nees_mean": float(rr.frame_nees.mean()),
-            "nees_band": list(band),
-            "nees_band_runs": 1,
+            # one run: each frame's NEES against the one-sample band chi2(3), and the whole-run time
+            # average against its own band chi2(3 T)/T (Bar-Shalom 2001, Sec. 5.4.2)
+            "nees": ct.summary(),
+            "nees_time_average": ct.time_average,
+            "nees_time_average_band": list(ct.time_average_band),
+            "nees_step_band": list(ct.band),
+            "nees_fraction_of_frames_in_step_band": ct.fraction_inside,
+            "nees_runs": 1,
             "route_frames": len(rr.frame_nees),
             "route_matched": rr.matched,
             "route_observed": rr.observed,
@@ -511,9 +520,10 @@ def run_campus(
         mc_route = route_montecarlo(n_montecarlo, seed, rough=rough, max_frames=max_frames)
         metrics["table1_montecarlo"] = mc_t1
         metrics["route_montecarlo"] = mc_route
-        metrics["nees_mean"] = mc_route["nees_mean"]
-        metrics["nees_band"] = mc_route["nees_band"]
-        metrics["nees_band_runs"] = n_montecarlo
+        for key in ("nees", "nees_time_average", "nees_time_average_band", "nees_step_band",
+                    "nees_fraction_of_frames_in_step_band"):
+            metrics[key] = mc_route[key]
+        metrics["nees_runs"] = n_montecarlo
         metrics.update({k: v for k, v in mc_route.items() if k.startswith("nis_")})
     on_stage("writing metrics and report")
     sec = report.add_section(
