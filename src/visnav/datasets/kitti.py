@@ -77,7 +77,7 @@ class KittiCalibration:
     def rectify_maps(self, cam: str) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         """``(map_x, map_y)`` of camera ``"00"`` or ``"01"`` for ``cv2.remap`` (raw -> rectified)."""
         K = self.get(f"K_{cam}", (3, 3))
-        D = self.get(f"D_{cam}", (-1,)) if f"D_{cam}" in self.values else np.zeros(5)
+        D = self.values.get(f"D_{cam}", np.zeros(5))
         R = self.get(f"R_rect_{cam}", (3, 3))
         P = self.get(f"P_rect_{cam}", (3, 4))
         mx, my = cv2.initUndistortRectifyMap(K, D, R, P, self.rect_size, cv2.CV_32FC1)

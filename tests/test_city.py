@@ -1,0 +1,283 @@
+"""City worlds from real OpenStreetMap extracts: import, map-error world, tilt, global start, KITTI layout."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from visnav.maps.rough_map import polygon_area
+
+OSM_DIR = (
+    Path(os.environ.get("VISNAV_DATA", Path(__file__).resolve().parents[2] / "shared" / "datasets")) / "osm"
+)
+KARLSRUHE = OSM_DIR / "karlsruhe_kitti_2011_09_26_drive_0005.osm"
+MILAN = OSM_DIR / "milan_bicocca.osm"
+
+
+def _need(path: Path) -> Path:
+    if not path.is_file():
+        if os.environ.get("VISNAV_REQUIRE_DATA") == "1":
+            pytest.fail(f"dataset file {path} is missing (VISNAV_REQUIRE_DATA=1)")
+        pytest.skip(f"{path} not present")
+    return path
+
+
+if os.environ.get("VISNAV_REQUIRE_DATA") != "1":  # under CI the geo extra must be there: no skip
+    pytest.importorskip("pyproj")
+
+
+@pytest.fixture(scope="module")
+def karlsruhe():
+    from visnav.maps.osm import read_osm
+
+    return read_osm(_need(KARLSRUHE))
+
+
+def test_import_karlsruhe_buildings_streets_projection_and_licence(karlsruhe):
+    m = karlsruhe
+    assert len(m.buildings) == 170  # SOURCE.md: 170 building ways, all closed and resolvable
+    assert m.metadata["skipped"] == []
+    assert m.attribution == "(c) OpenStreetMap contributors, ODbL 1.0" and m.metadata["license"] == "ODbL-1.0"
+    assert "+proj=tmerc" in m.projection
+    total = sum(s.length_m for s in m.streets)
+    assert 3000 < total < 6000 and {s.highway for s in m.streets} >= {"secondary", "tertiary"}
+    x0, y0, x1, y1 = m.bounds()
+    assert 300 < x1 - x0 < 420 and 280 < y1 - y0 < 380  # 0.0128 deg lon x 0.0116 deg lat around 49 N
+    sources = {b.height_source for b in m.buildings}
+    assert sources == {"default", "levels"}
+    b = next(b for b in m.buildings if b.height_source == "levels")
+    assert b.height_m in (3.0, 6.0, 18.0, 24.0)
+    # per-building orientation std: small buildings are less sure (least-squares rotation under vertex noise)
+    sig = np.array([b.sigma_orientation_rad for b in m.buildings])
+    area = np.array([abs(polygon_area(b.polygon_xy)) for b in m.buildings])
+    assert np.corrcoef(np.log(area), sig)[0, 1] < -0.5 and sig.min() >= np.deg2rad(1.0) - 1e-12
+
+
+def test_projection_matches_the_geodesic_distance():
+    from visnav.maps.osm import lonlat_projector
+
+    f, _ = lonlat_projector((49.011212804408, 8.4228850417969))  # the KITTI drive's first fix
+    xy = f(
+        np.array(
+            [
+                [8.4228850417969, 49.011212804408],
+                [8.4228850417969, 49.021212804408],
+                [8.4328850417969, 49.011212804408],
+            ]
+        )
+    )
+    np.testing.assert_allclose(xy[0], [0, 0], atol=1e-6)
+    # on WGS 84 at 49 N: 0.01 deg of latitude is M * pi / 18000 = 1112.1 m (meridian radius M = 6 371 840 m),
+    # 0.01 deg of longitude N cos(lat) pi / 18000 = 731.6 m (N = 6 390 330 m)
+    assert xy[1, 1] == pytest.approx(1112.1, abs=0.5) and abs(xy[1, 0]) < 1e-6
+    assert xy[2, 0] == pytest.approx(731.6, abs=0.5)
+
+
+def test_multipolygon_relations_become_buildings():
+    from visnav.maps.osm import read_osm
+
+    m = read_osm(_need(MILAN))
+    rel = [b for b in m.buildings if b.building_id.startswith("relation/")]
+    assert len(rel) >= 4 and len(m.buildings) > 445  # the ways plus the outer rings of the relations
+
+
+OSM_HEAD = '<?xml version="1.0"?>\n<osm version="0.6">\n'
+
+
+@pytest.mark.parametrize(
+    ("body", "message"),
+    [
+        ('<node id="1" lat="1" lon="2"/>\n<way id="5"><nd ref="1"/>', "truncated"),
+        (
+            '<node id="1" lat="0" lon="0"/><node id="2" lat="0" lon="0.001"/>'
+            '<node id="3" lat="0.001" lon="0"/>'
+            '<way id="7"><nd ref="1"/><nd ref="2"/><nd ref="3"/><nd ref="9"/><nd ref="1"/>'
+            '<tag k="building" v="yes"/></way></osm>',
+            "way 7: references node 9",
+        ),
+        ('<node id="1" lat="1" lon="2"/></osm>', "no building outline"),
+        ('<node id="1" lat="100" lon="2"/></osm>', "node 1: lat/lon"),
+    ],
+    ids=["truncated", "missing-node", "empty-area", "bad-lat"],
+)
+def test_bad_osm_is_a_one_line_error(tmp_path, capsys, body, message):
+    from visnav.cli import main
+
+    bad = tmp_path / "bad.osm"
+    bad.write_text(OSM_HEAD + body)
+    with pytest.raises(SystemExit) as info:
+        main(["map", "import", "--osm", str(bad), "--out", str(tmp_path / "m.geojson")])
+    assert info.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("visnav: error:") and "bad.osm" in err and message in err and "\n" not in err
+    assert not (tmp_path / "m.geojson").exists()
+
+
+def test_map_import_cli_round_trip(tmp_path, karlsruhe):
+    from visnav.cli import main
+    from visnav.maps.rough_map import read_geojson
+
+    out = tmp_path / "ka.geojson"
+    with pytest.raises(SystemExit) as info:
+        main(
+            [
+                "map",
+                "import",
+                "--osm",
+                str(KARLSRUHE),
+                "--origin",
+                "49.011212804408,8.4228850417969",
+                "--out",
+                str(out),
+                "--plot",
+                str(tmp_path / "ka.png"),
+            ]
+        )
+    assert info.value.code == 0
+    data = json.loads(out.read_text())
+    assert (
+        data["properties"]["attribution"].startswith("(c) OpenStreetMap") and (tmp_path / "ka.png").is_file()
+    )
+    m = read_geojson(out)
+    assert len(m.buildings) == 170 and len(m.streets) == len(karlsruhe.streets)
+    assert m.origin_lonlat == pytest.approx((8.4228850417969, 49.011212804408))
+    with pytest.raises(SystemExit) as info:  # refuses to overwrite silently
+        main(["map", "import", "--osm", str(KARLSRUHE), "--out", str(out)])
+    assert info.value.code == 2
+
+
+def test_city_world_holds_the_errors_of_a_real_map(karlsruhe):
+    from visnav.sim.city import (
+        KIND_BUILDING,
+        KIND_CROWN,
+        KIND_VEHICLE,
+        CityWorld,
+        MapErrorModel,
+        street_route,
+    )
+
+    rng = np.random.default_rng(3)
+    wp = street_route(karlsruhe, rng)
+    length = float(np.hypot(*np.diff(wp, axis=0).T).sum())
+    assert 1000 <= length <= 2400
+    err = MapErrorModel()
+    w = CityWorld.from_rough_map(karlsruhe, rng, err, route_xy=wp)
+    off = w.offsets[np.all(np.isfinite(w.offsets), axis=1)]
+    assert 0.8 * err.sigma_offset_m < off[:, :2].std() < 1.25 * err.sigma_offset_m
+    n_demolished = int(np.sum(~np.isfinite(w.offsets[:, 0])))
+    assert 1 <= n_demolished <= 20  # 4% of 170
+    unmapped = np.sum((w.kinds == KIND_BUILDING) & (w.map_index < 0))
+    assert unmapped >= 1 and np.sum(w.kinds == KIND_CROWN) > 10 and np.sum(w.kinds == KIND_VEHICLE) > 5
+    exact = CityWorld.from_rough_map(karlsruhe, rng, MapErrorModel.exact())
+    np.testing.assert_allclose(exact.offsets, 0.0)
+    assert exact.n_buildings == len(karlsruhe.buildings)
+
+
+def test_tilted_head_gives_the_level_vanishing_point_and_horizon(karlsruhe):
+    """The same view rendered level and pitched 1.5 deg / rolled 1 deg: with the tilt known, the
+    skyline detector's vanishing-point angles agree with the level ones (a tilt ignored shifts them)."""
+    from visnav.pipelines.city import city_frontend, make_rig
+    from visnav.sim.city import CityWorld, MapErrorModel, render_city_stereo
+    from visnav.vision.stereo import CameraTilt
+
+    rig = make_rig("paper")
+    world = CityWorld.from_rough_map(karlsruhe, np.random.default_rng(0), MapErrorModel.exact())
+    b = karlsruhe.buildings[int(np.argmax([abs(polygon_area(b.polygon_xy)) for b in karlsruhe.buildings]))]
+    c = b.centroid_xy
+    pose = np.array([c[0] - 45.0, c[1] - 30.0, np.arctan2(30.0, 45.0)])
+    tilt = CameraTilt(np.deg2rad(1.5), np.deg2rad(1.0))
+    level_img = render_city_stereo(world, pose, rig)
+    tilt_img = render_city_stereo(world, pose, rig, pitch_rad=tilt.pitch_rad, roll_rad=tilt.roll_rad)
+    fe = city_frontend(rig)
+    lv = fe.process(*level_img).vanishing_points
+    tv = fe.process(*tilt_img, tilt=tilt).vanishing_points
+    naive = fe.process(*tilt_img).vanishing_points
+    assert lv and tv
+    best = [
+        min(abs((t.theta_vp_rad - v.theta_vp_rad + np.pi / 2) % np.pi - np.pi / 2) for v in lv) for t in tv
+    ]
+    assert np.median(best) < np.deg2rad(1.0)
+    if naive:
+        off = [
+            min(abs((t.theta_vp_rad - v.theta_vp_rad + np.pi / 2) % np.pi - np.pi / 2) for v in lv)
+            for t in naive
+        ]
+        assert np.median(off) > np.median(best)
+
+
+def test_global_start_weights_the_true_pose_highest(karlsruhe):
+    from types import SimpleNamespace
+
+    from visnav.localization.global_start import GlobalStart
+    from visnav.pipelines.city import make_rig
+
+    rig = make_rig("paper-small")
+    cam = rig.camera
+    pf = GlobalStart(karlsruhe, cam, n_particles=400)
+    rng = np.random.default_rng(0)
+    pf.start((0.0, 0.0), 60.0, rng)
+    true = pf.particles[0].copy()
+    pf.particles[1] = true + [3.0, 0.0, 0.0]
+    pf.particles[2] = true + [0.0, 0.0, np.deg2rad(8.0)]
+    u = np.linspace(-cam.cx_px + 2, cam.cx_px - 2, pf.n_columns)
+    pf.particles = pf.particles[:1]
+    d = pf.predicted_disparity(u)[0]
+    pf.start((0.0, 0.0), 60.0, rng)
+    pf.particles[0] = true
+    pf.particles[1] = true + [3.0, 0.0, 0.0]
+    pf.particles[2] = true + [0.0, 0.0, np.deg2rad(8.0)]
+    ok = d > 0
+    if ok.sum() < 5:
+        pytest.skip("random pose sees too few walls")
+    # walls as the front end reports them: piecewise lines through the predicted disparities
+    walls = [
+        SimpleNamespace(alpha=float(di), beta=0.0, u_min=float(ui) - 0.5, u_max=float(ui) + 0.5)
+        for ui, di in zip(u[ok], d[ok], strict=True)
+    ]
+    pf.update(walls)
+    w = pf.log_w
+    assert w[0] >= w[1] and w[0] >= w[2] and w[0] >= np.quantile(w, 0.99)
+
+
+def test_kitti_layout_written_by_the_simulator_reads_back_rectified(tmp_path, karlsruhe):
+    """The simulator writes an unrectified KITTI drive (distorted, another size); the reader rectifies it
+    with OpenCV back to the rendered pair, and OXTS projects back onto the route."""
+    from visnav.datasets.kitti import read_kitti_drive
+    from visnav.pipelines.city import build_city, make_rig
+    from visnav.pipelines.kitti import kitti_ground_truth
+    from visnav.sim.city import render_city_stereo
+    from visnav.sim.kitti_writer import road_tilt, write_kitti_drive
+
+    city = build_city(karlsruhe, np.random.default_rng(4), frame_every_m=8.0)
+    rig = make_rig("kitti")
+    steps = city.frame_steps[3:5]
+    write_kitti_drive(
+        tmp_path / "drive",
+        city.world,
+        karlsruhe,
+        city.ground_truth,
+        steps,
+        rig,
+        np.random.default_rng(0),
+        unrectified=True,
+    )
+    drive = read_kitti_drive(tmp_path / "drive")
+    assert len(drive) == 2 and drive.calibration.raw_size != drive.calibration.rect_size
+    cam = drive.camera
+    assert cam.focal_px == pytest.approx(721.5377, rel=1e-4) and cam.baseline_m == pytest.approx(0.54)
+    left, _ = drive.pair(0)
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(city.ground_truth.poses[:, :2], axis=0).T))])
+    roll, pitch = road_tilt(s)
+    n = int(steps[0])
+    ref, _ = render_city_stereo(
+        city.world, city.ground_truth.poses[n], rig, pitch_rad=-pitch[n], roll_rad=roll[n]
+    )
+    inner = (slice(20, -20), slice(30, -30))
+    r = np.corrcoef(left[inner].ravel().astype(float), ref[inner].ravel().astype(float))[0, 1]
+    assert r > 0.9
+    gt = kitti_ground_truth(karlsruhe, drive)
+    np.testing.assert_allclose(gt.poses[:, :2], city.ground_truth.poses[steps, :2], atol=0.01)
