@@ -29,6 +29,7 @@ with a margin and warping it with the rotation homography ``K R K^-1``, exact fo
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import cv2
 import numpy as np
@@ -358,19 +359,40 @@ def _clip_half_plane(p: FloatArray, n: FloatArray, c: float) -> FloatArray:
     return q[keep]
 
 
-def _inside_any(pts: FloatArray, polys: list[FloatArray], margin_m: float) -> NDArray[np.bool_]:
-    """Points inside (or within ``margin_m`` of) any polygon."""
-    out = np.zeros(len(pts), dtype=bool)
-    for p in polys:
-        lo, hi = p.min(axis=0) - margin_m, p.max(axis=0) + margin_m
-        near = np.all((pts >= lo) & (pts <= hi), axis=1)
-        if not near.any():
-            continue
-        contour = p.astype(np.float32).reshape(-1, 1, 2)
-        for i in np.flatnonzero(near):
-            if cv2.pointPolygonTest(contour, (float(pts[i, 0]), float(pts[i, 1])), True) > -margin_m:
-                out[i] = True
-    return out
+class _Footprints:
+    """Building footprints rasterised at ``res_m`` (``cv2.fillPoly``) for O(1) point tests."""
+
+    def __init__(self, polys: list[FloatArray], res_m: float = 0.5, pad_m: float = 20.0) -> None:
+        allp = np.vstack(polys) if polys else np.zeros((1, 2))
+        self.lo = allp.min(axis=0) - pad_m
+        hi = allp.max(axis=0) + pad_m
+        self.res = res_m
+        shape = tuple(int(np.ceil(v / res_m)) + 1 for v in (hi - self.lo)[::-1])
+        mask = np.zeros(shape, dtype=np.uint8)
+        cv2.fillPoly(mask, [np.rint((p - self.lo) / res_m).astype(np.int32) for p in polys], 1)
+        self.dist = cv2.distanceTransform(1 - mask, cv2.DIST_L2, 5) * res_m  # metres to a footprint
+
+    def near(self, pts: FloatArray, margin_m: float | FloatArray) -> NDArray[np.bool_]:
+        ij = np.rint((np.asarray(pts, dtype=float) - self.lo) / self.res).astype(int)
+        inside = (
+            (ij[:, 0] >= 0)
+            & (ij[:, 1] >= 0)
+            & (ij[:, 0] < self.dist.shape[1])
+            & (ij[:, 1] < self.dist.shape[0])
+        )
+        out = np.zeros(len(ij), dtype=bool)
+        d = self.dist[ij[inside, 1], ij[inside, 0]]
+        m = np.broadcast_to(np.asarray(margin_m, dtype=float), (len(ij),))[inside]
+        out[inside] = d <= m
+        return out
+
+
+def _inside_any(
+    pts: FloatArray, polys: list[FloatArray] | _Footprints, margin_m: float | FloatArray
+) -> NDArray[np.bool_]:
+    """Points inside (or within ``margin_m`` of) any polygon (to the raster's 0.5 m)."""
+    fp = polys if isinstance(polys, _Footprints) else _Footprints(polys)
+    return fp.near(pts, margin_m)
 
 
 def _box(c: FloatArray, heading: float, length: float, width: float) -> FloatArray:
@@ -407,7 +429,11 @@ def _street_occluders(
         tree = cKDTree(_densify(route, 2.0))
         lines = [ln for ln in lines if tree.query(ln)[0].min() < 150.0] or [route]
     out: list[tuple[FloatArray, float, float, int]] = []
+    from scipy.spatial import cKDTree
+
     drive = np.vstack([_densify(ln, 1.0) for ln in lines]) if lines else np.zeros((0, 2))
+    drive_tree = cKDTree(drive) if len(drive) else None
+    foot = _Footprints(buildings)
     for line in lines:
         seg = np.diff(line, axis=0)
         length = np.hypot(*seg.T)
@@ -437,7 +463,7 @@ def _street_occluders(
             off = rng.uniform(5.0, 7.5, n) if kind == KIND_TRUNK else rng.uniform(3.6, 4.4, n)
             pos, d = at(s)
             pts = pos + (side * off)[:, None] * np.column_stack([-d[:, 1], d[:, 0]])
-            ok = ~_inside_any(pts, buildings, 1.5) & (_min_dist(pts, drive) > 2.5)
+            ok = ~_inside_any(pts, foot, 1.5) & (_min_dist(pts, drive_tree) > 2.5)
             for p, dd in zip(pts[ok], d[ok], strict=True):
                 if kind == KIND_TRUNK:
                     r = float(rng.uniform(1.2, 2.4))
@@ -462,8 +488,8 @@ def _street_occluders(
             size = rng.uniform(4.0, 12.0, (n_new, 2))
             off = 4.0 + size.max(axis=1) / 2 + rng.uniform(1.0, 4.0, n_new)
             pts = pos + (side * off)[:, None] * np.column_stack([-d[:, 1], d[:, 0]])
-            ok = ~_inside_any(pts, buildings, 1.0 + size.max(axis=1).max() / 2) & (
-                _min_dist(pts, drive) > size.max(axis=1) / 2 + 2
+            ok = ~_inside_any(pts, foot, 1.0 + size.max(axis=1) / 2) & (
+                _min_dist(pts, drive_tree) > size.max(axis=1) / 2 + 2
             )
             for p, dd, sz in zip(pts[ok], d[ok], size[ok], strict=True):
                 box = _box(p, float(np.arctan2(dd[1], dd[0])), float(sz[0]), float(sz[1]))
@@ -471,13 +497,11 @@ def _street_occluders(
     return out
 
 
-def _min_dist(pts: FloatArray, line_pts: FloatArray) -> FloatArray:
-    """Distance of each point to the nearest vertex of the (densified) drivable lines [m]."""
-    if len(line_pts) == 0 or len(pts) == 0:
+def _min_dist(pts: FloatArray, tree: Any) -> FloatArray:
+    """Distance of each point to the nearest point of the (densified) drivable lines [m]."""
+    if tree is None or len(pts) == 0:
         return np.full(len(pts), np.inf)
-    from scipy.spatial import cKDTree
-
-    return cKDTree(line_pts).query(pts)[0]
+    return tree.query(pts)[0]
 
 
 def _densify(pts: FloatArray, step_m: float) -> FloatArray:
@@ -713,7 +737,7 @@ def street_graph(rough: RoughMap, *, clearance_m: float = 2.0):  # noqa: ANN201 
     import networkx as nx
 
     g = nx.Graph()
-    polys = [b.polygon_xy for b in rough.buildings]
+    polys = _Footprints([b.polygon_xy for b in rough.buildings])
     for st in rough.streets:
         pts = st.line_xy
         keys = [tuple(np.round(p / 0.5).astype(int)) for p in pts]

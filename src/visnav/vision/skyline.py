@@ -261,19 +261,51 @@ class SkylineDetector:
         if cols.size == 0 or r1 <= r0:
             return None
         block_d = disp.disparity[r0:r1, cols]
-        vals = block_d[disp.valid[r0:r1, cols] & (block_d >= self.min_object_disparity_px)]
+        ok = disp.valid[r0:r1, cols] & (block_d >= self.min_object_disparity_px)
+        vals = block_d[ok]
         if vals.size < 10:
             return None
-        d = float(np.median(vals))
-        mad = float(np.median(np.abs(vals - d))) * 1.4826
-        sigma_d = max(self.sigma_d_floor_px, mad / np.sqrt(max(vals.size / 50.0, 1.0)))
         # the texture window widens the non-sky side by half a window: move the edge back
         u = j + 0.5 + side * (self.texture_window // 2)
+        d, sigma_d = self._edge_disparity(block_d, ok, cols, u)
+        if not np.isfinite(d):
+            return None
         if not tilt.is_level:  # the edge's column where it crosses the horizon, seen level
             u_h = u + (horizon[j] - top) * np.tan(tilt.roll_rad)
             ul, _, dl = tilt.to_level(self.camera, u_h, horizon[j], d)
             u, d = float(ul), float(dl)
         return CornerObservation(u, d, np.diag([self.sigma_u_px**2, sigma_d**2]), top, side)
+
+    def _edge_disparity(
+        self, block_d: NDArray, ok: NDArray[np.bool_], cols: NDArray[np.int64], u_edge: float
+    ) -> tuple[float, float]:
+        """Disparity of the corner itself: the wall beside a convex corner recedes from it, so the
+        window's median is biased to the far side. A robust line through the per-column medians is
+        extrapolated to the edge column ``u_edge``; its std is the fit's (floored), or the spread of the
+        values when there are too few columns for a line."""
+        med, cu = [], []
+        for k in range(cols.size):
+            v = block_d[ok[:, k], k]
+            if v.size >= 3:
+                med.append(float(np.median(v)))
+                cu.append(float(cols[k]))
+        if len(med) < 4:
+            vals = block_d[ok]
+            d = float(np.median(vals))
+            mad = float(np.median(np.abs(vals - d))) * 1.4826
+            return d, max(self.sigma_d_floor_px, mad / np.sqrt(max(vals.size / 50.0, 1.0)))
+        x, y = np.array(cu) - u_edge, np.array(med)
+        A = np.column_stack([np.ones_like(x), x])
+        coef = np.linalg.lstsq(A, y, rcond=None)[0]
+        r = y - A @ coef
+        keep = np.abs(r) <= max(3.0 * 1.4826 * float(np.median(np.abs(r))), 0.25)
+        if keep.sum() >= 3:
+            coef = np.linalg.lstsq(A[keep], y[keep], rcond=None)[0]
+            r = y[keep] - A[keep] @ coef
+            A = A[keep]
+        s2 = max(float(r @ r) / max(r.size - 2, 1), 0.05**2)
+        var0 = float(s2 * np.linalg.inv(A.T @ A)[0, 0])
+        return float(coef[0]), float(max(self.sigma_d_floor_px, np.sqrt(var0)))
 
     def _segments(
         self, rows: FloatArray, ok: NDArray[np.bool_], jumps: NDArray[np.int64]
