@@ -7,7 +7,8 @@ What a user would measure before trusting the filter (``visnav.pipelines.city.Ci
   the 20 m window errors over the square root of the window (:func:`slip_from_ground_truth`);
 * front-end covariance scales: every frame of ``--frames`` along one calibration route, each wall, corner
   and vanishing point scored against its true map feature at the true pose with the true building
-  offsets (the smallest NIS, scales set to 1; a corner only against map corners in view); the scale is the NIS 95th percentile over the chi-square
+  offsets (the smallest NIS, scales set to 1; a corner only against map corners in view); the scale
+  is the NIS 95th percentile over the chi-square
   95% quantile (observations with NIS > 100, clutter, left out), as the campus calibration does.
 
 Writes ``--out`` (default ``src/visnav/data/calibration/city.json``) and prints key=value lines.
