@@ -180,6 +180,26 @@ def test_cli_vanishing_points_writes_metrics(require_dataset, tmp_path, capsys):
         assert key in m
     assert m["n_images"] == 2 and (tmp_path / "report.html").is_file() and (tmp_path / "recall.png").is_file()
     assert "aa10" in capsys.readouterr().out
+    sky = m["skyline_vs_manhattan"]  # the localiser's skyline detector, scored beside the Manhattan one
+    assert sky["n_horizontal_directions"] == 4 and 0 <= sky["skyline_aa10"] <= 100
+    assert sky["manhattan_aa10"] > 50  # the Manhattan frame finds the horizontal directions of York
+
+
+def test_skyline_vp_bearing_uses_the_tilt():
+    """A horizontal direction seen by a tilted camera: the level-frame bearing is recovered from the
+    tilt (as the ground-truth vertical gives it), a wrong tilt gives another bearing."""
+    from visnav.pipelines.vision_eval import _bearing_errors_deg, _tilt_from_vertical
+    from visnav.vision.stereo import CameraTilt
+
+    tilt = CameraTilt(np.deg2rad(4.0), np.deg2rad(-6.0))
+    vertical = tilt.R @ np.array([0.0, 1.0, 0.0])
+    est = _tilt_from_vertical(vertical)
+    assert est.pitch_rad == pytest.approx(tilt.pitch_rad, abs=1e-9)
+    assert est.roll_rad == pytest.approx(tilt.roll_rad, abs=1e-9)
+    d_level = np.array([np.cos(0.7), 0.0, np.sin(0.7)])
+    gt = (tilt.R @ d_level)[:, None]
+    assert _bearing_errors_deg(np.array([0.7]), gt, est)[0] < 1e-6
+    assert _bearing_errors_deg(np.array([0.7]), gt, CameraTilt())[0] > 0.2
 
 
 def test_cli_stereo_refuses_mismatched_sizes_and_bad_options(tmp_path, capsys):

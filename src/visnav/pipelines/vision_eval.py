@@ -312,4 +312,131 @@ def run_vp_eval(
         }
         for r in rows
     ]
-    return {**acc, "york_dir": str(york_dir), "seed": seed, "per_image": per_image}
+    sky = evaluate_york_skyline(york_dir, limit=limit, split=split, seed=seed)
+    report.add_section(
+        "Skyline vanishing points (the localiser's detector) beside the Manhattan estimator",
+        "Per ground-truth horizontal direction, the bearing error (level frame, tilt from the ground-truth "
+        "vertical) of the nearest detected direction; a direction not found scores 0.",
+    )
+    report.add_table(
+        ["detector", "AA@3", "AA@5", "AA@10", "found", "median error (found) deg"],
+        [
+            [
+                n,
+                sky[f"{n}_aa3"],
+                sky[f"{n}_aa5"],
+                sky[f"{n}_aa10"],
+                sky[f"{n}_found_fraction"],
+                sky[f"{n}_median_error_deg_found"],
+            ]
+            for n in ("skyline", "manhattan")
+        ],
+    )
+    return {
+        **acc,
+        "york_dir": str(york_dir),
+        "seed": seed,
+        "per_image": per_image,
+        "skyline_vs_manhattan": sky,
+    }
+
+
+# ----------------------------------------------------------------------------- skyline vanishing points
+def _tilt_from_vertical(vertical: NDArray) -> Any:
+    """The :class:`~visnav.vision.stereo.CameraTilt` whose level frame has ``vertical`` (camera frame, y
+    down) as its y axis: what an IMU would give the localiser."""
+    from visnav.vision.stereo import CameraTilt
+
+    v = np.asarray(vertical, dtype=float)
+    v = v / np.linalg.norm(v) * (1.0 if v[1] >= 0 else -1.0)  # pointing down
+    # R e_y = v with R = Rz(roll) Rx(pitch): v = (sin r cos p, cos r cos p, -sin p)
+    pitch = float(np.arcsin(np.clip(-v[2], -1.0, 1.0)))
+    roll = float(np.arctan2(v[0], v[1]))
+    return CameraTilt(pitch, roll)
+
+
+def _bearing_errors_deg(theta_vp: NDArray, gt_dirs: NDArray, tilt: Any) -> NDArray[np.float64]:
+    """Per ground-truth horizontal direction: the smallest bearing error of any skyline vanishing point
+    (``inf`` when there is none), bearings taken in the level frame, modulo 180 deg."""
+    out = []
+    for k in range(gt_dirs.shape[1]):
+        lev = tilt.R.T @ gt_dirs[:, k]
+        gt = np.arctan2(lev[2], lev[0]) % np.pi
+        if theta_vp.size == 0:
+            out.append(np.inf)
+            continue
+        d = np.abs((theta_vp - gt + np.pi / 2) % np.pi - np.pi / 2)
+        out.append(float(np.rad2deg(d.min())))
+    return np.array(out)
+
+
+def evaluate_york_skyline(
+    york_dir: str | Path, *, limit: int | None = None, split: str = "present", seed: int = 0
+) -> dict[str, Any]:
+    """The localiser's skyline vanishing points (:class:`~visnav.vision.skyline.SkylineDetector`, the
+    detector of :mod:`visnav.localization.frontend`, no disparity) on York Urban, beside the Manhattan
+    estimator, scored alike: per ground-truth *horizontal* direction (the two not closest to the image
+    vertical), the bearing error in the level frame of the nearest detected direction (a direction not
+    found counts as an error beyond every threshold), AA@3/5/10 over them. The camera tilt comes from the
+    ground-truth vertical direction, as an IMU would give it to the localiser."""
+    from visnav.eval.vanishing_metrics import area_under_recall
+    from visnav.vision.skyline import SkylineDetector
+    from visnav.vision.stereo import StereoCamera
+
+    cam = load_york_camera(york_dir)
+    stereo_cam = StereoCamera(cam.focal_px, 1.0, cam.cx_px, cam.cy_px, 640, 480)
+    sky = SkylineDetector(stereo_cam)
+    est = ManhattanVPEstimator(focal_px=cam.focal_px, cx_px=cam.cx_px, cy_px=cam.cy_px)
+    det = SegmentDetector()
+    sky_err, man_err, rows = [], [], []
+    n_vp = 0
+    for k, item in enumerate(iter_york(york_dir, limit, split)):
+        gt = item.directions
+        vert = int(np.argmax(np.abs(gt[1])))
+        tilt = _tilt_from_vertical(gt[:, vert])
+        horiz = gt[:, [i for i in range(3) if i != vert]]
+        t0 = time.perf_counter()
+        res = sky.detect(item.image, None, tilt)
+        ms = 1e3 * (time.perf_counter() - t0)
+        th = np.array([v.theta_vp_rad for v in res.vanishing_points])
+        n_vp += th.size
+        e_sky = _bearing_errors_deg(th, horiz, tilt)
+        frame, _ = est.estimate_image(item.image, np.random.default_rng([seed, k]), det)
+        man_th = []
+        for j in range(3):
+            lev = tilt.R.T @ frame.directions[:, j]
+            if abs(lev[1]) < 0.7:  # horizontal directions of the Manhattan frame
+                man_th.append(np.arctan2(lev[2], lev[0]) % np.pi)
+        e_man = _bearing_errors_deg(np.array(man_th), horiz, tilt)
+        sky_err.append(e_sky)
+        man_err.append(e_man)
+        rows.append(
+            {
+                "name": item.name,
+                "skyline_errors_deg": [x if np.isfinite(x) else None for x in e_sky.tolist()],
+                "skyline_vps": int(th.size),
+                "manhattan_errors_deg": [x if np.isfinite(x) else None for x in e_man.tolist()],
+                "skyline_ms": ms,
+                "sky_fraction": float(res.sky.mean()),
+            }
+        )
+    if not rows:
+        raise ConfigError(f"no images evaluated in {york_dir}")
+    es, em = np.concatenate(sky_err), np.concatenate(man_err)
+    big = 1e9
+    out: dict[str, Any] = {
+        "n_images": len(rows),
+        "n_horizontal_directions": int(es.size),
+        "skyline_vps_detected": n_vp,
+        "per_image": rows,
+    }
+    for name, e in (("skyline", es), ("manhattan", em)):
+        f = np.where(np.isfinite(e), e, big)
+        out[f"{name}_aa3"] = 100 * area_under_recall(f, 3.0)
+        out[f"{name}_aa5"] = 100 * area_under_recall(f, 5.0)
+        out[f"{name}_aa10"] = 100 * area_under_recall(f, 10.0)
+        out[f"{name}_found_fraction"] = float(np.isfinite(e).mean())
+        out[f"{name}_median_error_deg_found"] = (
+            float(np.median(e[np.isfinite(e)])) if np.isfinite(e).any() else float("nan")
+        )
+    return out
