@@ -281,3 +281,98 @@ def test_kitti_layout_written_by_the_simulator_reads_back_rectified(tmp_path, ka
     assert r > 0.9
     gt = kitti_ground_truth(karlsruhe, drive)
     np.testing.assert_allclose(gt.poses[:, :2], city.ground_truth.poses[steps, :2], atol=0.01)
+
+
+def test_cli_localize_kitti_folder_written_by_the_simulator(tmp_path, karlsruhe):
+    """`visnav localize --kitti DIR --map MAP` on a drive the city simulator wrote (rectified pairs,
+    undulating road: the per-frame tilt comes from OXTS); the joint association matches walls."""
+    from visnav.cli import main
+    from visnav.maps.rough_map import write_geojson
+    from visnav.pipelines.city import build_city, make_rig
+    from visnav.sim.kitti_writer import write_kitti_drive
+
+    city = build_city(karlsruhe, np.random.default_rng(6), frame_every_m=4.0)
+    steps = city.frame_steps[5:8]
+    write_kitti_drive(
+        tmp_path / "drive",
+        city.world,
+        karlsruhe,
+        city.ground_truth,
+        steps,
+        make_rig("kitti"),
+        np.random.default_rng(1),
+    )
+    map_path = write_geojson(tmp_path / "ka.geojson", karlsruhe)
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as info:
+        main(["localize", "--kitti", str(tmp_path / "drive"), "--map", str(map_path), "--out", str(out)])
+    assert info.value.code == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["n_pairs"] == 3 and m["matched_observed"]["wall"][0] >= 1
+    # the estimate stays consistent with the truth (NEES below the 99.9% chi-square(3) quantile) and
+    # inside the prior's reach (2 m / 5 deg): a wrong frame (OXTS projection, yaw sign) fails both
+    assert max(m["nees_per_frame"]) < 16.27 and m["ate_rmse_m"] < 6.0
+    for f in ("trajectory_gt.tum", "trajectory_est.tum", "trajectory_odom.tum"):
+        assert (out / f).is_file()
+
+
+def test_cli_localize_city_smoke(tmp_path):
+    from visnav.cli import main
+
+    out = tmp_path / "city"
+    with pytest.raises(SystemExit) as info:
+        main(
+            [
+                "localize",
+                "--world",
+                "city",
+                "--map",
+                str(_need(KARLSRUHE)),
+                "--starts",
+                "1",
+                "--global-starts",
+                "0",
+                "--max-frames",
+                "3",
+                "--out",
+                str(out),
+            ]
+        )
+    assert info.value.code == 0
+    m = json.loads((out / "metrics.json").read_text())
+    for key in (
+        "table1",
+        "final_std_m_m_deg",
+        "ate_rmse_m",
+        "ate_rmse_odometry_m",
+        "inside_95_pct",
+        "nees_time_average",
+        "nees_time_average_band",
+    ):
+        assert key in m
+    assert [r["feature"] for r in m["table1"]] == [
+        "initial",
+        "walls",
+        "vanishing point 1",
+        "vanishing point 2",
+        "corner",
+    ]
+    assert m["attribution"].startswith("(c) OpenStreetMap")
+    for f in ("map.png", "route.png", "report.html", "trajectory_est.tum"):
+        assert (out / f).is_file()
+
+
+def test_cli_localize_city_bad_inputs(tmp_path, capsys):
+    from visnav.cli import main
+
+    for argv, msg in (
+        (["--world", "city"], "--world city needs --map"),
+        (["--world", "city", "--map", str(_need(KARLSRUHE)), "--rig", "gopro"], "--rig ('gopro')"),
+        (["--world", "city", "--map", str(tmp_path / "none.osm")], "--map"),
+    ):
+        with pytest.raises(SystemExit) as info:
+            main(["localize", *argv, "--out", str(tmp_path / "r")])
+        assert info.value.code == 2
+        err = capsys.readouterr().err.strip()
+        assert msg in err and "\n" not in err
+        assert not (tmp_path / "r").exists()

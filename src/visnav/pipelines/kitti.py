@@ -175,6 +175,7 @@ def run_kitti(
         "ate_rmse_m": float(ate(ref, est_t, align=False).rmse_m),
         "ate_rmse_odometry_m": float(ate(ref, dr, align=False).rmse_m),
         "nees": ct.summary(),
+        "nees_per_frame": nees,
         "matched_observed": counts,
         "odometry_noise_m_per_sqrt_m_rad_per_sqrt_m": list(ODOMETRY_NOISE),
         "attribution": rough.attribution,
