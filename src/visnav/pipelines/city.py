@@ -724,7 +724,7 @@ def global_task(task: dict[str, Any]) -> GlobalRun:
     rng = np.random.default_rng([task["seed"], 2, task["k"]])
     n_frames = len(city.frame_steps)
     start = int(rng.integers(0, max(1, n_frames - 35)))
-    return global_once(city, rig, CityCalibration.load(), start, rng, n_particles=task.get("particles", 3000))
+    return global_once(city, rig, CityCalibration.load(), start, rng, n_particles=task.get("particles", 2000))
 
 
 def run_city(
@@ -776,14 +776,17 @@ def run_city(
         "attribution": rough.attribution,
     }
     metrics.update(route_metrics(rr))
+    save_json(folder / "metrics.json", metrics)  # each stage's figures are kept as soon as they exist
     if n_starts > 0:
         on_stage(f"Table 1: {n_starts} starts from the paper's prior")
         runs = run_many(table1_task, [{**task, "k": k} for k in range(n_starts)], workers=jobs)
         metrics.update(table1_summary(runs))
+        save_json(folder / "metrics.json", metrics)
     if n_global > 0:
         on_stage(f"global start: {n_global} starts 50 m / 180 deg off")
         g = run_many(global_task, [{**task, "k": k} for k in range(n_global)], workers=jobs)
         metrics.update(global_summary(g))
+        metrics["global_init_runs"] = [asdict(r) for r in g]
     on_stage("writing metrics and report")
     save_json(folder / "metrics.json", metrics)
     report = Report(f"visnav localize: rough-map localisation in {rough.name}")
