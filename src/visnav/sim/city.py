@@ -34,11 +34,11 @@ from typing import Any
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import ndimage
 
 from visnav.errors import ConfigError, check_non_negative, check_positive
 from visnav.maps.rough_map import RoughMap, polygon_is_simple
-from visnav.sim.campus import CampusRig
+from visnav.sim.campus import CampusRig, _atlas, _noise_texture, _wrap
+from visnav.vision.stereo import CameraTilt
 
 FloatArray = NDArray[np.float64]
 
@@ -245,20 +245,14 @@ class CityWorld:
             looks,
             np.array(mapidx, dtype=np.int64),
             offsets,
-            _noise(rng, 1.5),
-            _noise(rng, 1.5),
-            _noise(rng, 14.0),
+            _noise_texture(rng, 1.5),
+            _noise_texture(rng, 1.5),
+            _noise_texture(rng, 14.0),
             err,
         )
 
 
 _SEGS: dict[int, tuple[CityWorld, FloatArray, NDArray[np.int64]]] = {}
-
-
-def _noise(rng: np.random.Generator, blur: float) -> NDArray[np.float32]:
-    n = rng.standard_normal((_TEX, _TEX)).astype(np.float32)
-    n = ndimage.gaussian_filter(n, blur, mode="wrap")
-    return (n - n.mean()) / n.std()
 
 
 def _true_height(h_map: float, source: str, err: MapErrorModel, rng: np.random.Generator) -> float:
@@ -514,12 +508,6 @@ def _densify(pts: FloatArray, step_m: float) -> FloatArray:
 
 
 # ----------------------------------------------------------------------------- rendering
-def _wrap(a: NDArray, period: float) -> NDArray[np.float32]:
-    a = np.asarray(a, dtype=np.float32)
-    p = np.float32(period)
-    return a - np.floor(a * (np.float32(1.0) / p)) * p
-
-
 def render_city_view(
     world: CityWorld,
     cam_pose: ArrayLike,
@@ -648,31 +636,6 @@ def _sky(world: CityWorld, theta: float, k: FloatArray, tv: NDArray[np.float32])
     return np.minimum(base + clouds, np.float32(252.0))
 
 
-def _atlas(world: CityWorld) -> NDArray[np.float32]:
-    cached = _ATLAS.get(id(world))
-    if cached is not None and cached[0] is world:
-        return cached[1]
-    tiles = [np.pad(t, ((0, 1), (0, 1)), mode="wrap") for t in (world.texture, world.ground_texture)]
-    atlas = np.ascontiguousarray(np.vstack(tiles))
-    if len(_ATLAS) > 8:
-        _ATLAS.clear()
-    _ATLAS[id(world)] = (world, atlas)
-    return atlas
-
-
-_ATLAS: dict[int, tuple[CityWorld, NDArray[np.float32]]] = {}
-
-
-def tilt_rotation(pitch_rad: float, roll_rad: float) -> FloatArray:
-    """``R`` taking level-camera coordinates (x right, y down, z forward) to the tilted camera's:
-    pitch about x (positive: nose up), then roll about z (positive: clockwise seen from behind)."""
-    cp, sp = np.cos(pitch_rad), np.sin(pitch_rad)
-    cr, sr = np.cos(roll_rad), np.sin(roll_rad)
-    Rx = np.array([[1, 0, 0], [0, cp, sp], [0, -sp, cp]])
-    Rz = np.array([[cr, sr, 0], [-sr, cr, 0], [0, 0, 1]])
-    return Rz @ Rx
-
-
 def render_city_stereo(
     world: CityWorld,
     pose: ArrayLike,
@@ -686,7 +649,7 @@ def render_city_stereo(
     the robot origin), optionally pitched and rolled (both cameras alike: still a rectified pair)."""
     p = np.asarray(pose, dtype=float).reshape(3)
     tilted = abs(pitch_rad) > 1e-9 or abs(roll_rad) > 1e-9
-    R = tilt_rotation(pitch_rad, roll_rad)
+    R = CameraTilt(pitch_rad, roll_rad).R
     # the right camera sits baseline_m along the tilted camera's x axis: in the level frame R^T e_x
     bx = R.T @ np.array([rig.baseline_m, 0.0, 0.0])  # (x right, y down, z forward), level frame
     right_xy = (
