@@ -1,13 +1,20 @@
-"""One bearing update of the EKF: visnav vs the dense textbook update vs the BLAS floor.
+"""One bearing update of the EKF: visnav vs two dense textbook updates vs the BLAS floor.
 
-(a) ours   : ``EKF.update`` with a :class:`BearingModel` (sparse H, in-place ``dsyr``).
-(b) dense  : ``(I - K H) P`` with a full 1 x n H, as PythonRobotics and FilterPy do.
-(c) floor  : ``scipy.linalg.blas.dsyr`` alone on the same n x n P, in place: the memory traffic
-             any exact covariance update must make.
+(a) ours   : ``EKF.update`` with a :class:`BearingModel` (sparse H; the full symmetric matrix for
+             small states, in-place ``dsyr`` on the lower triangle for large ones).
+(b) dense  : the whole update as PythonRobotics and FilterPy write it: h(x), a full 1 x n H,
+             ``K = P H^T S^-1``, ``P <- (I - K H) P`` (O(n^3)).
+(c) dense2 : the competent dense update, same h(x) and full H, ``P <- P - K (P H^T)^T`` then
+             symmetrised (O(n^2) with n x n temporaries).
+(d) floor  : ``scipy.linalg.blas.dsyr`` alone on the same n x n P, in place: the memory traffic
+             any exact covariance update must make (no model, no gain).
+
+(a)-(c) do the same work: evaluate the model, compute the gain, update mean and covariance.
+Targets (issue 11): ``ours_over_floor <= 1.2`` at N = 1000 and ``dense_over_ours >= 2`` at N = 12.
 
 Run: ``make bench`` or ``python benchmarks/ekf_update.py [--sizes 12 100 1000]``.
-All three are timed in the same process; (a) and (c) alternate call by call so that both see the
-same cache and memory-bandwidth state. We print medians.
+All are timed in the same process; ours and each other method alternate call by call so that both
+see the same cache and machine state. We print medians.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ import time
 
 import numpy as np
 from scipy.linalg import blas
+from threadpoolctl import threadpool_limits
 
 from visnav.estimation import EKF, BearingModel
 from visnav.estimation.reference import dense_update
@@ -68,27 +76,53 @@ def _make_ekf(x, P):
     return ekf
 
 
+def _textbook_update(x, P, z, model, s: int, symmetric_form: bool):
+    """The whole update written densely: model, full H, gain, mean and covariance."""
+    robot, landmark = x[:3], x[s : s + 2]
+    nu = model.residual(z, model.predict(robot, landmark))
+    H = np.zeros((1, x.size))
+    H[:, :3], H[:, s : s + 2] = model.jacobians(robot, landmark)
+    if not symmetric_form:
+        return dense_update(x, P, nu, H, model.noise_cov())
+    PHt = P @ H.T
+    K = PHt @ np.linalg.inv(H @ PHt + model.noise_cov())
+    P_new = P - K @ PHt.T
+    return x + K @ nu, 0.5 * (P_new + P_new.T)
+
+
 def bench(n_landmarks: int, rng: np.random.Generator) -> dict[str, float]:
     x, P = _problem(n_landmarks, rng)
     model = BearingModel(sigma_rad=np.deg2rad(1.0))
     ekf = _make_ekf(x, P)
     lm = n_landmarks // 2
-    z = model.predict(x[:3], x[3 + 2 * lm : 5 + 2 * lm]) + 0.001
+    s = 3 + 2 * lm
+    z = model.predict(x[:3], x[s : s + 2]) + 0.001
+
+    def ours() -> None:
+        ekf.update(z, model, landmark_id=lm)
 
     P_f = np.asfortranarray(P)
     v = rng.normal(size=x.size) * 1e-6
-    ours, floor = _interleaved_medians_s(
-        lambda: ekf.update(z, model, landmark_id=lm),
-        lambda: blas.dsyr(-1.0, v, lower=1, a=P_f, overwrite_a=1),
+    big = x.size > 1000
+    t_ours, t_floor = _interleaved_medians_s(
+        ours, lambda: blas.dsyr(-1.0, v, lower=1, a=P_f, overwrite_a=1), min_total_s=2.0 if big else 0.6
     )
-
-    H = np.zeros((1, x.size))
-    s = 3 + 2 * lm
-    H[:, :3], H[:, s : s + 2] = model.jacobians(x[:3], x[s : s + 2])
-    R = model.noise_cov()
-    nu = model.residual(z, model.predict(x[:3], x[s : s + 2]))
-    dense = _median_time_s(lambda: dense_update(x, P, nu, H, R), min_total_s=1.0 if x.size > 1000 else 0.3)
-    return {"ours_ms": ours * 1e3, "dense_ms": dense * 1e3, "floor_ms": floor * 1e3}
+    t_ours_b, t_dense = _interleaved_medians_s(
+        ours, lambda: _textbook_update(x, P, z, model, s, False), min_total_s=3.0 if big else 0.6
+    )
+    t_ours_c, t_dense2 = _interleaved_medians_s(
+        ours, lambda: _textbook_update(x, P, z, model, s, True), min_total_s=2.0 if big else 0.6
+    )
+    return {
+        "ours_ms": t_ours * 1e3,
+        "floor_ms": t_floor * 1e3,
+        "dense_ms": t_dense * 1e3,
+        "dense2_ms": t_dense2 * 1e3,
+        # each ratio from the pair timed side by side
+        "ours_over_floor": t_ours / t_floor,
+        "dense_over_ours": t_dense / t_ours_b,
+        "dense2_over_ours": t_dense2 / t_ours_c,
+    }
 
 
 def main() -> None:
@@ -97,6 +131,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
+    # one BLAS thread for every method: an EKF update is sequential, and idle BLAS threads spinning
+    # after one call would slow the next method's call when they alternate
+    threadpool_limits(1)
     print(
         f"# machine: {platform.machine()} {platform.processor() or ''} python {platform.python_version()} "
         f"numpy {np.__version__}"
@@ -104,9 +141,9 @@ def main() -> None:
     for n in args.sizes:
         r = bench(n, rng)
         print(
-            f"N={n} ours_ms={r['ours_ms']:.4f} dense_ms={r['dense_ms']:.4f} floor_ms={r['floor_ms']:.4f} "
-            f"ours_over_floor={r['ours_ms'] / r['floor_ms']:.2f} "
-            f"dense_over_ours={r['dense_ms'] / r['ours_ms']:.1f}"
+            f"N={n} ours_ms={r['ours_ms']:.4f} dense_ms={r['dense_ms']:.4f} dense2_ms={r['dense2_ms']:.4f} "
+            f"floor_ms={r['floor_ms']:.4f} ours_over_floor={r['ours_over_floor']:.2f} "
+            f"dense_over_ours={r['dense_over_ours']:.2f} dense2_over_ours={r['dense2_over_ours']:.2f}"
         )
 
 

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+import visnav.estimation.ekf as ekf_module
 from visnav.errors import ConfigError
 from visnav.estimation import (
     EKF,
@@ -48,12 +49,20 @@ def _dense_H(model, x, n, start):
     return H
 
 
+@pytest.fixture(params=["full", "lower"])
+def storage(request, monkeypatch):
+    """Run a test on both covariance layouts: full symmetric (small n) and BLAS lower triangle."""
+    if request.param == "lower":
+        monkeypatch.setattr(ekf_module, "DENSE_MAX_N", 0)
+    return request.param
+
+
 @pytest.mark.parametrize("joseph", [False, True])
 @pytest.mark.parametrize(
     "model", [BearingModel(sigma_rad=0.05), RangeBearingModel(sigma_range_m=0.1, sigma_bearing_rad=0.03)]
 )
 @pytest.mark.parametrize("seed", range(8))
-def test_update_equals_dense_textbook(seed, model, joseph):
+def test_update_equals_dense_textbook(seed, model, joseph, storage):
     rng = np.random.default_rng(seed)
     n_lm = int(rng.integers(1, 15))
     ekf, x, P = _random_ekf(rng, n_lm, joseph=joseph)
@@ -73,7 +82,7 @@ def test_update_equals_dense_textbook(seed, model, joseph):
 
 
 @pytest.mark.parametrize("seed", range(5))
-def test_predict_equals_dense_propagation(seed):
+def test_predict_equals_dense_propagation(seed, storage):
     rng = np.random.default_rng(seed)
     ekf, x, P = _random_ekf(rng, 4)
     motion = UnicycleModel(sigma_v_mps=0.05, sigma_omega_radps=0.02, alpha_v=0.1)
@@ -89,7 +98,32 @@ def test_predict_equals_dense_propagation(seed):
     np.testing.assert_allclose(ekf.P, P_ref, atol=1e-12)
 
 
-def test_covariance_stays_symmetric_positive_definite_over_1e5_steps():
+class _DenseReference:
+    """The textbook filter, kept beside the EKF: full P, full H, Joseph update, dense propagation."""
+
+    def __init__(self, ekf: EKF) -> None:
+        self.x, self.P = ekf.x.copy(), np.array(ekf.P)
+
+    def predict(self, motion, u, dt):
+        F_x, F_u = motion.jacobians(self.x[:3], u, dt)
+        G = np.eye(self.x.size)
+        G[:3, :3] = F_x
+        self.x[:3] = motion.predict(self.x[:3], u, dt)
+        self.P = G @ self.P @ G.T
+        self.P[:3, :3] += F_u @ motion.control_cov(u, dt) @ F_u.T
+
+    def update(self, z, model, start):
+        lm = self.x[start : start + 2]
+        H = _dense_H(model, self.x, self.x.size, start)
+        nu = model.residual(z, model.predict(self.x[:3], lm))
+        self.x, self.P = dense_joseph_update(self.x, self.P, nu, H, model.noise_cov())
+        self.x[2] = wrap_angle(self.x[2])
+
+
+def test_covariance_stays_symmetric_and_matches_dense_textbook_over_1e5_steps():
+    """10^5 predictions and updates on the paper-sized map: the stored full matrix stays exactly
+    symmetric (not mirrored on read: the storage itself) and positive definite, and the filter
+    follows a dense textbook filter fed the same data to round-off."""
     rng = np.random.default_rng(7)
     ekf = EKF([0.0, 0.0, 0.0], np.diag([1e-4, 1e-4, 1e-5]))
     bearing = BearingModel(sigma_rad=np.deg2rad(1.0))
@@ -98,19 +132,51 @@ def test_covariance_stays_symmetric_positive_definite_over_1e5_steps():
     lm_true = rng.uniform(-5, 5, size=(6, 2))
     for i, p in enumerate(lm_true):
         ekf.add_landmark(i, p + rng.normal(scale=0.3, size=2), 0.09 * np.eye(2))
+    reference = _DenseReference(ekf)
     for step in range(100_000):
         if step % 2 == 0:
-            ekf.predict(motion, rng.normal([0.3, 0.0], [0.1, 0.5]), 0.05)
+            u = rng.normal([0.3, 0.0], [0.1, 0.5])
+            ekf.predict(motion, u, 0.05)
+            reference.predict(motion, u, 0.05)
         else:
             lm = int(rng.integers(6))
             model = bearing if step % 4 == 1 else range_bearing
             z = model.predict(ekf.robot_mean, lm_true[lm]) + rng.normal(scale=0.01, size=model.dim)
-            ekf.update(z, model, landmark_id=lm, gate_probability=0.999999)
+            ekf.update(z, model, landmark_id=lm)
+            reference.update(z, model, 3 + 2 * lm)
         if step % 10_000 == 9_999:
-            P = np.array(ekf.P)
-            assert np.array_equal(P, P.T)
-            assert np.linalg.eigvalsh(P).min() > 0
-    np.linalg.cholesky(np.array(ekf.P))
+            stored = ekf._L  # the storage itself: reading ekf.P would mirror it first
+            assert ekf._upper_valid and np.array_equal(stored, stored.T), step
+            assert np.linalg.eigvalsh(stored).min() > 0
+            np.testing.assert_allclose(stored, reference.P, rtol=1e-6, atol=1e-12)
+            np.testing.assert_allclose(ekf.x, reference.x, rtol=1e-9, atol=1e-9)
+
+
+def test_lower_triangle_storage_matches_dense_textbook_over_many_updates(monkeypatch):
+    """The large-state layout (lower triangle, BLAS; forced here at n = 43 by lowering the
+    threshold) over 4000 steps, against the same dense reference."""
+    monkeypatch.setattr(ekf_module, "DENSE_MAX_N", 0)
+    rng = np.random.default_rng(8)
+    n_landmarks = 20
+    ekf, x, P = _random_ekf(rng, n_landmarks)
+    bearing = BearingModel(sigma_rad=0.02)
+    motion = UnicycleModel(sigma_v_mps=0.02, sigma_omega_radps=0.02)
+    reference = _DenseReference(ekf)
+    for step in range(4000):
+        if step % 2 == 0:
+            ekf.predict(motion, [0.2, 0.1], 0.1)
+            reference.predict(motion, np.array([0.2, 0.1]), 0.1)
+        else:
+            lm = int(rng.integers(n_landmarks))
+            s = 3 + 2 * lm
+            z = bearing.predict(reference.x[:3], reference.x[s : s + 2]) + rng.normal(scale=0.02, size=1)
+            ekf.update(z, bearing, landmark_id=100 + lm)
+            reference.update(z, bearing, s)
+    assert not ekf._upper_valid  # the BLAS path updates the lower triangle only ...
+    P_read = np.array(ekf.P)  # ... and reading P mirrors it
+    assert np.array_equal(P_read, P_read.T)
+    np.testing.assert_allclose(P_read, reference.P, rtol=1e-6, atol=1e-10)
+    np.testing.assert_allclose(ekf.x, reference.x, rtol=1e-8, atol=1e-8)
 
 
 def test_gate_rejects_ten_sigma_outlier_and_keeps_state():
@@ -132,13 +198,33 @@ def test_gate_rejects_ten_sigma_outlier_and_keeps_state():
     assert make().update(z_pred + 2 * s, model, 1, gate_probability=0.99)
 
 
-def test_update_is_in_place():
+def test_update_and_predict_allocate_no_n_by_n_temporary():
+    """At n = 2003 (1000 landmarks) an n x n float64 temporary would be 8 n^2 = 32 MB; one update or
+    prediction must allocate a small fraction of that (measured with tracemalloc)."""
+    import tracemalloc
+
     rng = np.random.default_rng(3)
-    ekf, _, _ = _random_ekf(rng, 50)
-    buffer = ekf._L
-    ekf.update([0.1], BearingModel(sigma_rad=0.1), landmark_id=100)
-    ekf.update([1.0, 0.1], RangeBearingModel(sigma_range_m=0.1, sigma_bearing_rad=0.1), landmark_id=101)
-    assert ekf._L is buffer
+    ekf, _, _ = _random_ekf(rng, 1000)
+    n = ekf.n
+    models = [
+        (BearingModel(sigma_rad=0.1), [0.1], 600),
+        (RangeBearingModel(sigma_range_m=0.1, sigma_bearing_rad=0.1), [1.0, 0.1], 1001),
+    ]
+    motion = UnicycleModel(sigma_v_mps=0.05, sigma_omega_radps=0.05)
+    for model, z, lm in models:
+        ekf.update(z, model, landmark_id=lm)  # warm up caches
+    ekf.predict(motion, [0.3, 0.1], 0.1)
+    tracemalloc.start()
+    try:
+        for model, z, lm in models:
+            tracemalloc.reset_peak()
+            ekf.update(z, model, landmark_id=lm)
+            assert tracemalloc.get_traced_memory()[1] < 0.01 * 8 * n * n, type(model).__name__
+        tracemalloc.reset_peak()
+        ekf.predict(motion, [0.3, 0.1], 0.1)
+        assert tracemalloc.get_traced_memory()[1] < 0.01 * 8 * n * n, "predict"
+    finally:
+        tracemalloc.stop()
 
 
 def test_add_and_remove_landmark_keep_other_blocks():

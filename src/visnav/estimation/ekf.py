@@ -15,15 +15,18 @@ The filter exploits the structure of SLAM:
   (O(n m)), and ``P <- P - (P H^T) S^-1 (P H^T)^T`` (Eq. 11-14) is a symmetric rank-m update done
   in place by BLAS ``dsyr`` / ``dsyrk``: O(n^2) with no n x n temporary.
 
-Storage: ``P`` is kept as its lower triangle in a Fortran-ordered array (the layout BLAS's symmetric
-routines update in place); the strict upper triangle is filled only when :attr:`EKF.P` is read.
+Storage: ``P`` is kept in a Fortran-ordered array. Above :data:`DENSE_MAX_N` states only its lower
+triangle is kept up to date (the layout BLAS's symmetric routines update in place) and the strict
+upper triangle is filled when :attr:`EKF.P` is read. Up to :data:`DENSE_MAX_N` states (the paper's
+12-landmark map has 27) both triangles are kept, exactly symmetric, and an update is a handful of
+NumPy/BLAS calls on the full matrix: there, call overhead costs more than the arithmetic.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -36,11 +39,15 @@ from visnav.estimation.models import MeasurementModel, MotionModel
 FloatArray = NDArray[np.float64]
 ROBOT_DIM = 3
 _MIRROR_BLOCK = 256
+#: Largest state dimension kept as a full symmetric matrix (see the module docstring). Chosen with
+#: ``benchmarks/ekf_update.py``: the full-matrix path was faster up to n = 303 (150 landmarks) and the
+#: lower-triangle path from about n = 400 on (2-core dev machine, loaded; the crossover was noisy).
+DENSE_MAX_N = 256
+_TWO_PI = 2.0 * math.pi
 
 
-@dataclass(frozen=True)
-class UpdateResult:
-    """What one measurement update did.
+class UpdateResult(NamedTuple):
+    """What one measurement update did (immutable; falsy when the gate rejected the measurement).
 
     Attributes
     ----------
@@ -78,9 +85,13 @@ class EKF:
         (``theta`` at index 2 is kept wrapped; further entries are free robot states).
     robot_cov : array of shape (r, r), its covariance.
     joseph : bool, default=False
-        Use the Joseph form ``(I - K H) P (I - K H)^T + K R K^T``, done as the equivalent in-place
-        rank-2m update ``P - K (PH^T)^T - (PH^T) K^T + K S K^T``. The standard form is exact when
-        K is optimal; Joseph guards against round-off with badly scaled problems.
+        Use the expansion of the Joseph form, ``P - K (PH^T)^T - (PH^T) K^T + K S K^T``, as an
+        in-place symmetric rank-2m update. In exact arithmetic it equals
+        ``(I - K H) P (I - K H)^T + K R K^T`` for any gain and the standard form for the optimal
+        one. Unlike that product, the expansion is *not* positive semi-definite by construction: it
+        subtracts as much as the standard form, so it buys no protection against round-off here and
+        is offered for comparison with textbooks. The dense factored product (O(n^3)) is
+        :func:`visnav.estimation.reference.dense_joseph_update`.
 
     Examples
     --------
@@ -109,6 +120,8 @@ class EKF:
         self._L = np.asfortranarray(0.5 * (cov + cov.T))  # lower triangle is authoritative
         self._upper_valid = True
         self._index: dict[int, tuple[int, int]] = {}  # landmark id -> (first row, dimension)
+        self._noise_cache: tuple[MeasurementModel, float] | None = None
+        self._columns_of: dict[tuple[int, int, int], NDArray[np.intp]] = {}
 
     # ----------------------------------------------------------------- state access
     @property
@@ -214,6 +227,8 @@ class EKF:
         self._x = self._x[keep]
         del self._index[landmark_id]
         self._index = {lid: (s - k if s > start else s, d) for lid, (s, d) in self._index.items()}
+        self._columns_of.clear()
+
 
     # ----------------------------------------------------------------- filtering
     def predict(self, motion: MotionModel, u: ArrayLike, dt_s: float) -> None:
@@ -236,10 +251,15 @@ class EKF:
             )
         self._x[:r] = motion.predict(robot, u_arr, dt_s)
         P_rr = self._block(0, r)
-        self._L[:r, :r] = F_x @ P_rr @ F_x.T + F_u @ Q @ F_u.T
+        P_rr_new = F_x @ P_rr @ F_x.T + F_u @ Q @ F_u.T
+        L = self._L
+        L[:r, :r] = 0.5 * (P_rr_new + P_rr_new.T)
         if self.n > r:
-            self._L[r:, :r] = self._L[r:, :r] @ F_x.T  # P_lr <- P_lr F_x^T
-        self._upper_valid = False
+            L[r:, :r] = L[r:, :r] @ F_x.T  # P_lr <- P_lr F_x^T
+        if self._upper_valid and self.n <= DENSE_MAX_N:
+            L[:r, r:] = L[r:, :r].T  # keep the full matrix exactly symmetric
+        else:
+            self._upper_valid = False
 
     def update(
         self,
@@ -260,9 +280,14 @@ class EKF:
             quantile of this probability with m degrees of freedom (Mahalanobis gating).
         """
         z_arr = np.asarray(z, dtype=float).reshape(-1)
-        if z_arr.shape != (model.dim,):
-            raise ValueError(f"measurement has shape {z_arr.shape}, model expects ({model.dim},)")
-        _check_finite("measurement z", z_arr)
+        dim = model.dim
+        if z_arr.shape != (dim,):
+            raise ValueError(f"measurement has shape {z_arr.shape}, model expects ({dim},)")
+        if dim == 1:
+            if not math.isfinite(z_arr[0]):
+                raise ValueError("measurement z contains NaN or infinite values")
+        else:
+            _check_finite("measurement z", z_arr)
         robot = self._x[: self._r]
         if model.landmark_dim:
             if landmark_id is None:
@@ -275,11 +300,21 @@ class EKF:
             landmark = self._x[start : start + k]
         else:
             start, k, landmark = 0, 0, None
-        H_r, H_l = model.jacobians(robot, landmark)
-        r = H_r.shape[1]  # columns r..robot_dim of H are zero: the model sees the pose only
+        linearize = getattr(model, "linearize", None)
+        if linearize is not None:
+            z_pred, H = linearize(robot, landmark)
+            r = H.shape[1] - k  # columns r..robot_dim of H are zero: the model sees the pose only
+        else:
+            z_pred = model.predict(robot, landmark)
+            H_r, H_l = model.jacobians(robot, landmark)
+            r = H_r.shape[1]
+            H = np.concatenate((H_r, H_l), axis=1) if k else H_r
         if r > self._r:
             raise ValueError(f"robot Jacobian has {r} columns; the robot block has {self._r}")
-        nu = model.residual(z_arr, model.predict(robot, landmark))
+        nu = model.residual(z_arr, z_pred)
+        if dim == 1 and self._x.shape[0] <= DENSE_MAX_N:
+            return self._update_scalar_dense(nu, H, r, start, k, model, gate_probability)
+        H_r, H_l = H[:, :r], H[:, r:]
 
         PHt = self._columns(0, r) @ H_r.T  # (n, m) = P H^T, H sparse
         if k:
@@ -306,6 +341,10 @@ class EKF:
         self._x += K @ nu
         theta = math.remainder(self._x[2], 2.0 * math.pi)
         self._x[2] = theta - 2.0 * math.pi if theta >= math.pi else theta
+        if not self.joseph and self._upper_valid and self.n <= DENSE_MAX_N:
+            for j in range(W.shape[1]):  # both triangles, exactly symmetric (see _update_scalar_dense)
+                _in_place(blas.dger(-1.0, W[:, j], W[:, j], a=self._L, overwrite_a=1), self._L)
+            return UpdateResult(True, nis, nu, S, threshold)
         if self.joseph:
             self._L = _syr2k(-1.0, K, PHt, self._L)
             self._L = _syrk(1.0, W, self._L)
@@ -315,6 +354,62 @@ class EKF:
             self._L = _syrk(-1.0, W, self._L)
         self._upper_valid = False
         return UpdateResult(True, nis, nu, S, threshold)
+
+    def _update_scalar_dense(
+        self,
+        nu: FloatArray,
+        H: FloatArray,
+        r: int,
+        start: int,
+        k: int,
+        model: MeasurementModel,
+        gate_probability: float | None,
+    ) -> UpdateResult:
+        """Eq. 11-14 for one scalar measurement on the full symmetric ``P`` (small states).
+
+        ``H`` (1, r + k) holds the non-zero entries of H (robot columns ``0..r-1``, then the landmark's). With
+        n <= :data:`DENSE_MAX_N`, the product ``P H^T`` with the full (mostly zero) row is one BLAS
+        call that costs less than gathering the few columns would. ``P <- P - w w^T`` with
+        ``w = P H^T / sqrt(s)`` updates both triangles in place, so P stays exactly symmetric (the
+        Joseph expansion equals this for the optimal gain of a scalar measurement).
+        """
+        if not self._upper_valid:
+            self._mirror()
+        P = self._L
+        key = (r, start, k)
+        cols = self._columns_of.get(key)
+        if cols is None:  # state indices of H's non-zero entries, kept per landmark slot
+            cols = self._columns_of[key] = np.r_[0:r, start : start + k]
+        H_row = np.zeros(P.shape[0])
+        H_row[cols] = H[0]
+        PHt = P.dot(H_row)  # (n,)
+        cached = self._noise_cache
+        noise = cached[1] if cached is not None and cached[0] is model else self._scalar_noise_variance(model)
+        s = noise + PHt.dot(H_row)
+        if not s > 0:
+            raise np.linalg.LinAlgError(f"innovation variance {s} is not positive")
+        innovation = float(nu[0])
+        nis = innovation * innovation / s
+        threshold = chi2_gate(gate_probability, 1) if gate_probability is not None else np.inf
+        if nis > threshold:
+            return UpdateResult(False, nis, nu, np.array([[s]]), threshold)
+        x = self._x
+        _in_place(blas.daxpy(PHt, x, a=innovation / s), x)  # x <- x + K nu, K = P H^T / s
+        theta = math.remainder(x[2], _TWO_PI)
+        x[2] = theta - _TWO_PI if theta >= math.pi else theta
+        blas.dscal(1.0 / math.sqrt(s), PHt)  # in place: w = P H^T / sqrt(s), so that K S K^T = w w^T
+        # alpha = -1 is exact, so entries (i, j) and (j, i) round the same product: P stays symmetric
+        _in_place(blas.dger(-1.0, PHt, PHt, a=P, overwrite_a=1), P)
+        return UpdateResult(True, nis, nu, np.array([[s]]), threshold)
+
+    def _scalar_noise_variance(self, model: MeasurementModel) -> float:
+        """``R`` of a scalar model, cached per model object (models are frozen dataclasses)."""
+        cached = self._noise_cache
+        if cached is not None and cached[0] is model:
+            return cached[1]
+        variance = float(np.asarray(model.noise_cov(), dtype=float).reshape(-1)[0])
+        self._noise_cache = (model, variance)
+        return variance
 
     # ----------------------------------------------------------------- internals
     def _slot(self, landmark_id: int) -> tuple[int, int]:

@@ -10,6 +10,7 @@ recognition in indoor environments*, URAI 2006 (``shared/seeds/001_*.txt``, Sect
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -49,6 +50,9 @@ class MeasurementModel(Protocol):
     def residual(self, z: FloatArray, z_pred: FloatArray) -> FloatArray:
         """``z - z_pred`` with angular components wrapped, shape (m,)."""
         ...
+
+    # Optional: ``linearize(robot, landmark) -> (h(x) (m,), H (m, 3 + k))`` with ``H = [dh/dx_r, dh/dl]``
+    # in one call. The EKF uses it when a model has it (the shared terms evaluated once).
 
     def noise_cov(self) -> FloatArray:
         """Measurement noise covariance R, shape (m, m) (``V R V^T`` of Eq. 14 with V = I)."""
@@ -95,13 +99,33 @@ class BearingModel:
 
     def predict(self, robot: FloatArray, landmark: FloatArray | None) -> FloatArray:
         lm = _require_landmark(landmark, 2)
-        return np.array([wrap_angle(np.arctan2(lm[1] - robot[1], lm[0] - robot[0]) - robot[2])])
+        # scalar maths (math.atan2, float %): the same values as the array functions, without their
+        # call overhead, which dominates a one-number measurement
+        bearing = math.atan2(float(lm[1] - robot[1]), float(lm[0] - robot[0])) - float(robot[2])
+        return np.array([_wrap_scalar(bearing)])
 
     def jacobians(self, robot: FloatArray, landmark: FloatArray | None) -> tuple[FloatArray, FloatArray]:
         dx, dy, q = _offset(robot, landmark, "bearing")
         return np.array([[dy / q, -dx / q, -1.0]]), np.array([[-dy / q, dx / q]])
 
+    def linearize(self, robot: FloatArray, landmark: FloatArray | None) -> tuple[FloatArray, FloatArray]:
+        """``(h, [dh/dx_r, dh/dl])`` of Eq. 8-10 and 15-17 from one evaluation of ``dx, dy, q``."""
+        try:
+            lx, ly = landmark.tolist()  # type: ignore[union-attr]
+        except (AttributeError, ValueError):  # not a 2-vector array: check it the usual way
+            lm = _require_landmark(landmark, 2)
+            lx, ly = float(lm[0]), float(lm[1])
+        rx, ry, rth = robot[:3].tolist()
+        dx, dy = lx - rx, ly - ry
+        q = dx * dx + dy * dy
+        if q < 1e-18:
+            raise ValueError("bearing undefined: landmark coincides with the robot position")
+        z_pred = np.array([_wrap_scalar(math.atan2(dy, dx) - rth)])
+        return z_pred, np.array([[dy / q, -dx / q, -1.0, -dy / q, dx / q]])
+
     def residual(self, z: FloatArray, z_pred: FloatArray) -> FloatArray:
+        if type(z) is np.ndarray and type(z_pred) is np.ndarray and z.shape == z_pred.shape == (1,):
+            return np.array([_wrap_scalar(float(z[0]) - float(z_pred[0]))])  # the EKF's case, fast
         return wrap_angle(np.asarray(z, dtype=float) - z_pred)
 
     def noise_cov(self) -> FloatArray:
@@ -142,10 +166,19 @@ class RangeBearingModel:
         return np.diag([self.sigma_range_m**2, self.sigma_bearing_rad**2])
 
 
+_TWO_PI = 2.0 * math.pi
+
+
+def _wrap_scalar(angle_rad: float) -> float:
+    """:func:`visnav.geometry.wrap_angle` for one Python float (same formula, same result)."""
+    return (angle_rad + math.pi) % _TWO_PI - math.pi
+
+
 def _offset(robot: FloatArray, landmark: FloatArray | None, what: str) -> tuple[float, float, float]:
     """``(dx, dy, dx^2 + dy^2)`` from the robot position to a point landmark (Eq. 15-17's terms)."""
     lm = _require_landmark(landmark, 2)
-    dx, dy = float(lm[0] - robot[0]), float(lm[1] - robot[1])
+    lx, ly = lm[0], lm[1]
+    dx, dy = float(lx - robot[0]), float(ly - robot[1])
     q = dx * dx + dy * dy
     if q < 1e-18:
         raise ValueError(f"{what} undefined: landmark coincides with the robot position")
@@ -153,7 +186,7 @@ def _offset(robot: FloatArray, landmark: FloatArray | None, what: str) -> tuple[
 
 
 def _require_landmark(landmark: FloatArray | None, k: int) -> FloatArray:
-    if landmark is None or np.shape(landmark) != (k,):
+    if landmark is None or getattr(landmark, "shape", None) != (k,) and np.shape(landmark) != (k,):
         raise ValueError(f"this model observes a landmark of dimension {k}, got {landmark!r}")
     return landmark
 
