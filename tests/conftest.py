@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import os
 from pathlib import Path
 
@@ -25,6 +26,25 @@ def _require(name: str) -> Path:
     if os.environ.get("VISNAV_REQUIRE_DATA") == "1":
         pytest.fail(message + "; VISNAV_REQUIRE_DATA=1 makes this an error")
     pytest.skip(message)
+
+
+def _require_extra(module: str, extra: str):
+    """Import ``module`` of the optional extra ``extra``; skip when it is missing, but fail under
+    VISNAV_REQUIRE_DATA=1 (CI installs every extra through ``.[dev]``)."""
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        message = f"{module} (visnav[{extra}]) is not installed: {exc}"
+        if os.environ.get("VISNAV_REQUIRE_DATA") == "1":
+            pytest.fail(message + "; VISNAV_REQUIRE_DATA=1 makes this an error")
+        pytest.skip(message)
+
+
+@pytest.fixture
+def require_extra():
+    """Call with (module, extra name); returns the imported module or skips (fails under
+    VISNAV_REQUIRE_DATA=1)."""
+    return _require_extra
 
 
 @pytest.fixture

@@ -135,5 +135,14 @@ def test_odometry_on_mrclam(require_dataset, tmp_path):
     proc = run_cli("odometry", "--sequence", str(folder), "--robot", "2", "--out", str(tmp_path))
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads((tmp_path / "metrics.json").read_text())["odometry"]
-    assert metrics["duration_s"] > 800 and 0.1 < metrics["ate_rmse_m"] < 50
+    assert metrics["duration_s"] > 800
+    # dead reckoning is deterministic: 2.967 m measured (README "Data"); a wrong sign, unit or time
+    # step in the integration moves it by metres
+    assert 2.9 < metrics["ate_rmse_m"] < 3.05
+    # the odometry path length against the Vicon path length, computed here from the file itself
+    gt = np.loadtxt(folder / "Robot2_Groundtruth.dat", comments="#")
+    gt_length = np.sum(np.hypot(*np.diff(gt[:, 1:3], axis=0).T))
+    assert metrics["path_length_m"] == pytest.approx(gt_length, rel=0.03)
     assert (tmp_path / "trajectory_odom.tum").exists()
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["status"] == "complete" and run["config"]["robot"] == 2

@@ -51,8 +51,8 @@ def test_errors_are_raised_not_swallowed():
     assert run_many(mc_task, [], workers=2) == []
 
 
-def test_dask_local_cluster_gives_the_same_results():
-    distributed = pytest.importorskip("distributed")
+def test_dask_local_cluster_gives_the_same_results(require_extra):
+    distributed = require_extra("distributed", "dist")
     with distributed.LocalCluster(
         n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None
     ) as cluster:
@@ -64,8 +64,8 @@ def test_dask_local_cluster_gives_the_same_results():
     assert by_address == by_client == _expected()
 
 
-def test_unreachable_scheduler_is_a_clear_error():
-    pytest.importorskip("distributed")
+def test_unreachable_scheduler_is_a_clear_error(require_extra):
+    require_extra("distributed", "dist")
     with pytest.raises(DaskUnavailableError, match="cannot reach the Dask scheduler"):
         run_many(mc_task, TASKS, scheduler="tcp://127.0.0.1:9", timeout_s=1.0)
 

@@ -16,8 +16,10 @@ def test_mrclam_short_segment_beats_dead_reckoning(require_dataset):
     run = slam_on_mrclam(folder, 3, init_mode="inverse-depth", max_time_s=150.0)
     m = run.metrics
     assert m["n_landmarks"] >= 5
-    assert m["ate_rmse_m"] < 0.6  # loose: the full-run figures are in benchmarks/slam_mrclam.py
-    assert m["ate_rmse_m"] < m["ate_rmse_odometry_m"] + 0.05
+    # measured: 0.227 m against 0.704 m for dead reckoning; with no update, a wrong Jacobian sign or
+    # the paper's zero cross-covariance the estimate is no better than dead reckoning
+    assert m["ate_rmse_m"] < 0.3
+    assert m["ate_rmse_m"] < 0.5 * m["ate_rmse_odometry_m"]
     assert np.all(np.isfinite(run.result.trajectory.poses))
 
 
@@ -49,8 +51,14 @@ def test_living_room_from_pixels_short(tmp_path):
         max_time_s=12.0,
         with_grid=True,
     )
-    assert m["recognition"]["n_detections"] > 5
-    assert m["recognition"]["recall"] > 0.3  # plumbing check; recognition quality is tested in vision
+    # measured (seed 0, 12 s, 2 Hz): 20 detections, recall 0.52, 0 false, median bearing error 0.12 mrad;
+    # ATE 0.017 m against 0.058 m for odometry, final heading error 1.7 deg against 6.1 deg
+    rec = m["recognition"]
+    assert rec["n_detections"] >= 15 and rec["recall"] > 0.45 and rec["false_detections"] == 0
+    assert rec["bearing_error_median_rad"] < 1e-3  # a pixel-to-bearing sign or focal error is >> 1 mrad
+    assert m["ate_rmse_m"] < 0.5 * m["ate_rmse_odometry_m"]
+    assert m["final_heading_error_deg"] < 0.5 * m["final_heading_error_odometry_deg"]
+    assert m["nees_mean"] < 3.0  # time-averaged robot NEES (3 dof): over-confidence pushes it up
     for name in (
         "trajectory_est.tum",
         "trajectory_gt.tum",
