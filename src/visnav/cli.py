@@ -216,6 +216,9 @@ def main(argv: list[str] | None = None) -> None:
     click_error = _base_class(typer.BadParameter, "ClickException")
     debug = os.environ.get("VISNAV_DEBUG") == "1"
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)  # a killed run cleans up like Ctrl-C
+    import visnav.runs
+
+    visnav.runs.command_line = ["visnav", *(sys.argv[1:] if argv is None else argv)]
     try:
         result = app(args=argv, standalone_mode=False, prog_name="visnav")
     except VisnavError as exc:

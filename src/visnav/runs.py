@@ -38,6 +38,8 @@ from visnav.io import remove_stale_temporaries, save_json
 __all__ = ["RUN_RECORD", "check_out_folder", "open_run", "run_environment"]
 
 RUN_RECORD = "run.json"
+#: The command line recorded in run.json; the CLI entry point sets it (``sys.argv`` otherwise).
+command_line: list[str] | None = None
 _PSEUDO_FILE_SYSTEMS = ("/proc", "/sys", "/dev")
 
 
@@ -130,13 +132,16 @@ def open_run(
     existed = check_out_folder(folder, overwrite=overwrite)
     if existed:
         _clear(folder)
+    created = folder  # the outermost folder this run creates (removed again on a user error)
+    while not created.parent.exists():
+        created = created.parent
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConfigError(f"--out {folder}: cannot create it ({exc.strerror})") from None
     record: dict[str, Any] = {
         "status": "running",
-        "command": list(sys.argv if argv is None else argv),
+        "command": list(argv if argv is not None else command_line if command_line is not None else sys.argv),
         "cwd": str(Path.cwd()),
         "started": _now(),
         "seed": seed,
@@ -162,7 +167,7 @@ def open_run(
         if existed:
             _clear(folder)
         else:
-            shutil.rmtree(folder, ignore_errors=True)
+            shutil.rmtree(created, ignore_errors=True)
         raise
     except KeyboardInterrupt:
         finish("interrupted")

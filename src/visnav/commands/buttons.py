@@ -44,8 +44,11 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
     ) -> None:
         """Precision and recall of button detection on annotated elevator-panel photos."""
         from visnav.datasets.paths import dataset_dir
-        from visnav.errors import require_dir
-        from visnav.pipelines.buttons_eval import evaluate_buttons
+        from visnav.errors import ConfigError, require_dir
+        from visnav.pipelines.buttons_eval import MODES, evaluate_buttons
+
+        if mode not in MODES:
+            raise ConfigError(f"--mode ({mode!r}) must be one of: {', '.join(MODES)}")
 
         folder_in = (
             require_dir(dir, "annotated photo folder", "--dir") if dir else dataset_dir("elevator_buttons")

@@ -32,7 +32,7 @@ OverwriteOption = Annotated[
 ]
 
 #: Seconds between plain progress lines when stderr is not a terminal (logged runs).
-PROGRESS_INTERVAL_S = float(os.environ.get("VISNAV_PROGRESS_INTERVAL_S", "10"))
+PROGRESS_INTERVAL_S = float(os.environ.get("VISNAV_PROGRESS_INTERVAL_S", "5"))
 
 
 @contextmanager
@@ -62,8 +62,9 @@ def check_out(out: Path | None, default_name: str, overwrite: bool) -> None:
 def stages(total: int) -> Iterator[Callable[[str], None]]:
     """Progress on stderr, advanced by the yielded ``on_stage(name)`` callback.
 
-    On a terminal: a rich progress bar. Otherwise (a log file, CI): one plain line per stage and a
-    "still running" line every :data:`PROGRESS_INTERVAL_S` seconds, so a logged run never goes quiet.
+    On a terminal: a rich progress bar. Otherwise (a log file, CI): a plain line with the current
+    stage every :data:`PROGRESS_INTERVAL_S` seconds (``VISNAV_PROGRESS_INTERVAL_S``, default 5), so a
+    logged run never goes quiet for long.
     """
     if sys.stderr.isatty():
         with _rich_stages(total) as on_stage:
@@ -99,26 +100,27 @@ def _rich_stages(total: int) -> Iterator[Callable[[str], None]]:
 
 @contextmanager
 def _plain_stages(total: int) -> Iterator[Callable[[str], None]]:
+    """Every :data:`PROGRESS_INTERVAL_S` seconds, one line with the stage the run is in.
+
+    Nothing is printed before the first interval has passed, so a run that stops early on a bad
+    input shows only its one-line error.
+    """
     start = time.monotonic()
     state = {"k": 0, "name": "starting"}
     lock = threading.Lock()
     stop = threading.Event()
 
-    def emit(suffix: str = "") -> None:
-        elapsed = time.monotonic() - start
-        print(f"visnav: [{state['k']}/{total}] {state['name']}{suffix} ({elapsed:.0f} s)", file=sys.stderr,
-              flush=True)
-
     def on_stage(name: str) -> None:
         with lock:
             state["k"] = min(state["k"] + 1, total)
             state["name"] = name
-            emit()
 
     def heartbeat() -> None:
         while not stop.wait(PROGRESS_INTERVAL_S):
             with lock:
-                emit(", still running")
+                elapsed = time.monotonic() - start
+                print(f"visnav: [{state['k']}/{total}] {state['name']} ({elapsed:.0f} s)", file=sys.stderr,
+                      flush=True)
 
     beat = threading.Thread(target=heartbeat, name="visnav-progress", daemon=True)
     beat.start()
@@ -127,9 +129,6 @@ def _plain_stages(total: int) -> Iterator[Callable[[str], None]]:
     finally:
         stop.set()
         beat.join()
-    with lock:  # reached only when the run did not raise
-        state["k"], state["name"] = total, "done"
-        emit()
 
 
 def print_summary(folder: Path, lines: Mapping[str, object]) -> None:

@@ -78,7 +78,12 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         if world not in WORLDS:
             raise ConfigError(f"--world ({world!r}) must be one of: {', '.join(WORLDS)}")
         if answers is not None:
-            require_file(answers, "scripted-answers file (YAML)", "--answers")
+            from visnav.teaching.dialogue import ScriptedUser
+
+            ScriptedUser.from_file(require_file(answers, "scripted-answers file (YAML)", "--answers"))
+        from visnav.teaching.model import load_task_model
+
+        load_task_model(model)  # a malformed or unknown model fails here, before any output
         if import_bundle is not None:
             require_file(import_bundle, "knowledge bundle (JSON)", "--import")
         if db is not None and db.is_dir():

@@ -67,6 +67,7 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         if num_disparities is not None and (num_disparities <= 0 or num_disparities % 16):
             raise ConfigError(f"--num-disparities ({num_disparities}) must be a positive multiple of 16")
         stereo_pair = _load_pair(left, right, gt, scale, pair)
+        _check_pair_size(stereo_pair, block_size, num_disparities, left)
         report = Report(f"visnav eval stereo: {stereo_pair.name}")
         config = {
             "left": left, "right": right, "gt": gt, "scale": scale, "pair": pair, "method": method,
@@ -158,6 +159,20 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         )
 
 
+def _check_pair_size(pair, block_size: int, num_disparities: int | None, left: Path | None) -> None:
+    """A pair too small for the SAD window and the search range is a user error, not an OpenCV crash."""
+    from visnav.errors import DataFormatError
+
+    height, width = pair.left.shape[:2]
+    search = num_disparities if num_disparities is not None else 16
+    if height < block_size or width < block_size + search:
+        raise DataFormatError(
+            left if left is not None else pair.name,
+            f"{width}x{height} px is too small for a {block_size} px window (--block-size) and a "
+            f"{search}-disparity search (--num-disparities): at least {block_size + search}x{block_size}",
+        )
+
+
 def _load_pair(left: Path | None, right: Path | None, gt: Path | None, scale: float | None, pair: str | None):
     from visnav.datasets.middlebury import load_skimage_motorcycle, load_stereo_files, load_stereo_pair
     from visnav.errors import ConfigError
@@ -171,4 +186,6 @@ def _load_pair(left: Path | None, right: Path | None, gt: Path | None, scale: fl
         raise ConfigError("--left, --right and --gt are all needed (or --pair DIR)")
     if scale is None:
         raise ConfigError("--scale is needed with --gt (disparity = value / scale)")
+    if not scale > 0 or scale == float("inf"):
+        raise ConfigError(f"--scale ({scale}) must be a finite number > 0")
     return load_stereo_files(left, right, gt, scale)  # type: ignore[arg-type]
