@@ -75,12 +75,66 @@ def test_demo_rejects_unknown_section(tmp_path):
 
 
 def test_version_and_help():
-    proc = run_cli("version")
-    assert proc.returncode == 0 and proc.stdout.strip()
-    for command in ("demo", "odometry", "evaluate"):
+    from visnav import __version__
+
+    for args in (("version",), ("--version",)):
+        proc = run_cli(*args)
+        assert proc.returncode == 0 and proc.stdout.strip() == f"visnav {__version__}"
+    for command in ("demo", "odometry", "evaluate", "grid"):
         help_proc = run_cli(command, "--help")
         assert help_proc.returncode == 0
-        assert "--seed" in help_proc.stdout and "--out" in help_proc.stdout
+        for flag in ("--seed", "--out", "--overwrite"):
+            assert flag in help_proc.stdout, (command, flag)
+    # units in brackets survive (rich markup would have eaten "[s]" and "[m]")
+    assert "[s]" in run_cli("evaluate", "--help").stdout
+    assert "[m]" in run_cli("grid", "--help").stdout
+
+
+def _start_long_run(tmp_path: Path, **env: str) -> tuple[subprocess.Popen[str], Path]:
+    import os
+    import time
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "visnav", "slam", "--world", "living-room", "--bearings", "geometry",
+         "--laps", "20", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, **env},
+    )
+    deadline = time.monotonic() + 120
+    while not (out / "run.json").exists():
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.05)
+    time.sleep(0.5)
+    return proc, out
+
+
+@pytest.mark.parametrize("signum", ["SIGINT", "SIGTERM"])
+def test_interrupt_prints_one_line_exits_130_and_marks_the_run(tmp_path, signum):
+    import signal
+
+    proc, out = _start_long_run(tmp_path)
+    proc.send_signal(getattr(signal, signum))
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "visnav: interrupted"
+    assert "Traceback" not in err
+    record = json.loads((out / "run.json").read_text())
+    assert record["status"] == "interrupted" and record["duration_s"] > 0
+    assert not list(out.rglob("*.tmp"))
+
+
+def test_progress_lines_when_stderr_is_not_a_terminal(tmp_path):
+    import signal
+
+    proc, _ = _start_long_run(tmp_path, VISNAV_PROGRESS_INTERVAL_S="0.2")
+    import time
+
+    time.sleep(1.5)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    progress = [line for line in err.splitlines() if line.startswith("visnav: [")]
+    assert len(progress) >= 3, err
+    assert all(line.endswith(" s)") for line in progress)
 
 
 def _assert_one_line_error(proc, *fragments: str) -> None:

@@ -376,6 +376,25 @@ def test_report_writes_escaped_html(tmp_path: Path) -> None:
     assert order == sorted(order)
     # The state survives a round trip and more sections can be appended later.
     again = Report.from_dict(report.to_dict()).add_section("Attention", "third run")
-    assert again.to_html().count("<section>") == 4
+    assert again.to_html().count("<section>") == 5  # the summary (it found ate_rmse_m) and 4 sections
     with pytest.raises(ValueError, match="relative"):
         report.add_image(tmp_path / "abs.png")
+
+
+def test_report_opens_with_a_summary_that_flags_values_outside_their_band() -> None:
+    report = Report("run")
+    report.add_section("SLAM").add_metrics(
+        {"ate_rmse_m": 0.1, "ate_rmse_odometry_m": 2.3, "nees_mean": 0.4, "nees_band": [2.36, 3.72]}
+    )
+    report.add_image("slam.png")
+    report.add_table(["k", "v"], [[str(i), i] for i in range(40)], caption="per step")
+    report.add_section("Buttons").add_headline("precision", 0.8, baseline=0.9, lower_is_better=False)
+    rows = {(r[0], r[1]): r for r in report.summary_rows()}
+    assert rows[("SLAM", "ATE RMSE [m]")][2:] == ["0.1", "2.3", "", ""]
+    assert rows[("SLAM", "NEES, time average")][5] == "below its band [2.36, 3.72]"
+    assert rows[("Buttons", "precision")][5] == "worse than its baseline"
+    text = report.to_html()
+    assert text.index("<h2>Summary</h2>") < text.index("<h2>SLAM</h2>")
+    assert text.index('<img src="slam.png"') < text.index("<table>", text.index("<h2>SLAM</h2>"))
+    assert "<details><summary>per step (40 rows)</summary>" in text  # the long table is folded
+    assert text.count("<details>") == 1  # the 4-row metrics table is not
