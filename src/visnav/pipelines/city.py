@@ -795,6 +795,32 @@ def run_city(
         f"{rough.attribution}. The true world is the map with "
         "drawn map errors, occluders and unmapped buildings; the filter is not told them.",
     )
+    sec.add_headline(
+        "route ATE RMSE [m]",
+        metrics["ate_rmse_m"],
+        baseline=metrics["ate_rmse_odometry_m"],
+        target="<= 0.25 x dead reckoning",
+    )
+    sec.add_headline(
+        "route NEES, time average (3 dof)",
+        metrics["nees_time_average"],
+        band=metrics["nees_time_average_band"],
+        lower_is_better=False,
+    )
+    if "inside_95_pct" in metrics:
+        sec.add_headline(
+            "Table 1: truth inside 95% ellipse [%]",
+            metrics["inside_95_pct"],
+            band=(90.0, 98.0),
+            lower_is_better=False,
+        )
+    if "global_init_success_rate" in metrics:
+        sec.add_headline(
+            "global start success rate",
+            metrics["global_init_success_rate"],
+            target=">= 0.9",
+            lower_is_better=False,
+        )
     if "table1" in metrics:
         sec.add_table(
             ["feature", "x std (m)", "y std (m)", "theta std (deg)"],

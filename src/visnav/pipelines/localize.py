@@ -742,4 +742,4 @@ def _predict_until(loc: RoughMapLocalizer, odo: OdometryLog, t_from: float, t_to
 
 def check_world(name: str) -> None:
     if name != "campus":
-        raise ConfigError(f"--world ({name!r}) must be one of: campus")
+        raise ConfigError(f"--world ({name!r}) must be one of: campus, city (city needs --map)")
