@@ -160,12 +160,16 @@ def test_osm_import(tmp_path):
     assert m.metadata["skipped"] == ["way 102: not closed"]
     a, b = m.buildings
     assert a.name == "Hall A" and a.height_m == pytest.approx(9.0) and b.height_m == pytest.approx(12.5)
-    # 0.0002 deg of longitude at 34.82 N and 0.0001 deg of latitude, in metres
+    # 0.0002 deg of longitude at 34.82 N and 0.0001 deg of latitude, in metres: the WGS 84 geodesic lengths
+    # (pyproj.Geod), which the transverse Mercator projection keeps to 1e-6 this close to its origin
+    from pyproj import Geod
+
     ext = np.ptp(a.polygon_xy, axis=0)
-    lat0 = np.deg2rad(m.origin_lonlat[1])
-    np.testing.assert_allclose(
-        ext, [6_371_008.8 * np.cos(lat0) * np.deg2rad(2e-4), 6_371_008.8 * np.deg2rad(1e-4)], rtol=1e-9
-    )
+    g = Geod(ellps="WGS84")
+    along_lon = g.inv(135.52, 34.82, 135.5202, 34.82)[2]
+    along_lat = g.inv(135.52, 34.82, 135.52, 34.8201)[2]
+    np.testing.assert_allclose(ext, [along_lon, along_lat], rtol=1e-5)
+    assert a.height_source == "levels" and b.height_source == "height"
     for bb in m.buildings:  # counter-clockwise even though way 101 is clockwise
         p = bb.polygon_xy
         assert np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]) > 0
@@ -176,5 +180,5 @@ def test_osm_import(tmp_path):
 def test_osm_without_buildings_is_refused(tmp_path):
     path = tmp_path / "empty.osm"
     path.write_text('<osm version="0.6"><node id="1" lat="1" lon="2"/></osm>')
-    with pytest.raises(DataFormatError, match="no closed way tagged building"):
+    with pytest.raises(DataFormatError, match="no building outline"):
         read_osm(path)
