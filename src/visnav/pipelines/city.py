@@ -46,6 +46,7 @@ from visnav.sensors import OdometryLog
 from visnav.sim.campus import CampusRig, simulate_route
 from visnav.sim.city import CityWorld, MapErrorModel, kitti_rig, paper_rig, render_city_stereo, street_route
 from visnav.sim.odometry import EncoderErrorModel
+from visnav.sim.robot import DiffDriveParams
 from visnav.trajectory import Trajectory
 from visnav.vision.skyline import SkylineDetector
 from visnav.vision.stereo import SADStereo
@@ -236,14 +237,20 @@ class CityCalibration:
 
 def city_encoder_errors(rng: np.random.Generator) -> EncoderErrorModel:
     """The simulated robot's odometry errors, drawn per world (the filter is not told them): wheel radii
-    1 +- 0.05%, yaw drift +- 2e-4 rad/m, random slip 1-3 cm and 0.004-0.012 rad per square-root metre."""
+    1 +- 0.02%, yaw drift +- 1e-4 rad/m, random slip 0.5-1.5 cm and 0.002-0.005 rad per square-root metre
+    (a car-sized platform, :data:`CITY_ROBOT`; the first drafts' 0.004-0.012 rad/sqrt(m) on a 0.3 m track
+    made dead reckoning drift by a quarter of the distance)."""
     return EncoderErrorModel(
-        left_radius_scale=1.0 + rng.normal(0, 0.0005),
-        right_radius_scale=1.0 + rng.normal(0, 0.0005),
-        yaw_drift_rad_per_m=float(rng.uniform(-2e-4, 2e-4)),
-        distance_noise_std_m_per_sqrt_m=float(rng.uniform(0.01, 0.03)),
-        yaw_noise_std_rad_per_sqrt_m=float(rng.uniform(0.004, 0.012)),
+        left_radius_scale=1.0 + rng.normal(0, 0.0002),
+        right_radius_scale=1.0 + rng.normal(0, 0.0002),
+        yaw_drift_rad_per_m=float(rng.uniform(-1e-4, 1e-4)),
+        distance_noise_std_m_per_sqrt_m=float(rng.uniform(0.005, 0.015)),
+        yaw_noise_std_rad_per_sqrt_m=float(rng.uniform(0.002, 0.005)),
     )
+
+
+#: The city robot: car-sized wheels and track (KITTI's platform is a car).
+CITY_ROBOT = DiffDriveParams(wheel_radius_m=0.3, track_m=1.5, robot_radius_m=1.0)
 
 
 def slip_from_ground_truth(gt: Trajectory, odo: OdometryLog, window_m: float = 20.0) -> tuple[float, float]:
@@ -291,7 +298,7 @@ def build_city(
     *,
     waypoints: FloatArray | None = None,
     route_length_m: float = 1200.0,
-    frame_every_m: float = 8.0,
+    frame_every_m: float = 5.0,
     errors: MapErrorModel | None = None,
     speed_mps: float = 2.0,
 ) -> City:
@@ -308,6 +315,7 @@ def build_city(
         laps=1,
         max_speed_mps=speed_mps,
         errors=enc,
+        robot=CITY_ROBOT,
         max_duration_s=20000.0,
     )
     return City(rough, world, wp, route.ground_truth, route.odometry, route.frame_steps, enc)
