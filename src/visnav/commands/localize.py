@@ -42,7 +42,7 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         ] = 50,
         frame_every: Annotated[
             float, typer.Option(min=1.0, help="--world city: metres between stereo frames on the route.")
-        ] = 8.0,
+        ] = 5.0,
         jobs: Annotated[int, typer.Option(min=1, help="--world city: worker processes.")] = 1,
         kitti: Annotated[
             Path | None, typer.Option("--kitti", help="A KITTI raw drive folder (image_00/01, oxts/, calib).")

@@ -712,7 +712,7 @@ def _city_from_task(task: dict[str, Any]) -> tuple[RoughMap, City, CampusRig]:
         rough,
         np.random.default_rng([task["seed"], 0]),
         waypoints=wp,
-        frame_every_m=task.get("frame_every_m", 8.0),
+        frame_every_m=task.get("frame_every_m", 5.0),
     )
     return rough, city, make_rig(task["rig"])
 
@@ -745,7 +745,7 @@ def run_city(
     n_starts: int = 50,
     n_global: int = 50,
     max_frames: int | None = None,
-    frame_every_m: float = 8.0,
+    frame_every_m: float = 5.0,
     jobs: int = 1,
     on_stage: StageCallback = ignore_stage,
 ) -> dict[str, Any]:
