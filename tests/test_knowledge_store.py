@@ -207,3 +207,46 @@ def test_malformed_bundles_are_clear_errors(tmp_path):
     )
     with pytest.raises(DataFormatError, match="piece 'x'"):
         read_bundle(path)
+
+
+def test_processes_opening_one_new_db_at_once_both_migrate_it(tmp_path):
+    """Issue 11: two `visnav teach` runs on one new --db raced ("table pieces already exists") because the
+    applied migrations were read before the write lock. Four processes open the same new file at the same
+    instant (a shared start time), each stores a piece; every one must succeed and the schema be whole. Each
+    process lingers 0.3 s after reading the applied versions, so a read outside the lock always races."""
+    import time
+
+    db = tmp_path / "new.sqlite"
+    start = time.time() + 1.5
+    code = textwrap.dedent(
+        f"""
+        import sqlite3, sys, time
+
+        class Lingering(sqlite3.Connection):
+            def execute(self, sql, *args):
+                cur = super().execute(sql, *args)
+                if sql.startswith("SELECT version FROM schema_migrations"):
+                    time.sleep(0.3)
+                return cur
+
+        real_connect = sqlite3.connect
+        sqlite3.connect = lambda *a, **k: real_connect(*a, factory=Lingering, **k)
+        from visnav.teaching.procedures import Provenance, TaughtPiece
+        from visnav.teaching.store import KnowledgeStore
+        time.sleep(max({start!r} - time.time(), 0.0))
+        with KnowledgeStore({str(db)!r}) as store:
+            store.put("office", TaughtPiece("p" + sys.argv[1], "route", {{}}, Provenance("t", "guiding")))
+        """
+    )
+    procs = [
+        subprocess.Popen([sys.executable, "-c", code, str(k)], stderr=subprocess.PIPE, text=True)
+        for k in range(4)
+    ]
+    errors = [p.communicate(timeout=120)[1] for p in procs]
+    assert [p.returncode for p in procs] == [0] * 4, errors
+    with KnowledgeStore(db) as store:
+        assert store.schema_version == SCHEMA_VERSION
+        assert set(store.load("office")) == {"p0", "p1", "p2", "p3"}
+    conn = sqlite3.connect(db)
+    rows = conn.execute("SELECT version FROM schema_migrations ORDER BY version").fetchall()
+    assert [r[0] for r in rows] == [m[0] for m in MIGRATIONS]

@@ -25,7 +25,8 @@ from visnav.teaching.procedures import Provenance, TaughtPiece, utc_now
 BUNDLE_FORMAT = "visnav-knowledge-bundle"
 BUNDLE_VERSION = 1
 
-# Each migration is applied once, in order, in one transaction with its row in schema_migrations.
+# Each migration is applied once, in order, with its row in schema_migrations; all of them in one
+# transaction under the write lock (two processes opening one new database cannot both create the tables).
 MIGRATIONS: tuple[tuple[int, str, str], ...] = (
     (
         1,
@@ -73,8 +74,9 @@ class KnowledgeStore:
     {'pose': [1, 2, 0]}
     """
 
-    def __init__(self, path: str | Path = ":memory:") -> None:
+    def __init__(self, path: str | Path = ":memory:", *, busy_timeout_s: float = 30.0) -> None:
         self.path = path
+        self.busy_timeout_s = busy_timeout_s
         if str(path) != ":memory:":
             Path(path).parent.mkdir(parents=True, exist_ok=True)
         try:
@@ -87,21 +89,28 @@ class KnowledgeStore:
 
     # ---- schema ---------------------------------------------------------------------------------------
     def _migrate(self) -> None:
-        self._conn.execute(
-            "CREATE TABLE IF NOT EXISTS schema_migrations ("
-            "version INTEGER PRIMARY KEY, description TEXT NOT NULL, applied_at TEXT NOT NULL)"
-        )
-        done = {row[0] for row in self._conn.execute("SELECT version FROM schema_migrations")}
-        newer = [v for v in done if v > SCHEMA_VERSION]
-        if newer:
-            raise DataFormatError(
-                self.path, f"schema version {max(newer)} is newer than this visnav's ({SCHEMA_VERSION})"
+        """Apply the missing migrations, all under one ``BEGIN IMMEDIATE`` write lock.
+
+        The applied versions are read *after* taking the lock, so two processes opening one new database
+        at once cannot both see it empty and both create the tables: the second waits for the first
+        (``busy_timeout``), then finds every migration applied.
+        """
+        self._conn.execute(f"PRAGMA busy_timeout={int(self.busy_timeout_s * 1000)}")
+        self._conn.execute("BEGIN IMMEDIATE")
+        try:
+            self._conn.execute(
+                "CREATE TABLE IF NOT EXISTS schema_migrations ("
+                "version INTEGER PRIMARY KEY, description TEXT NOT NULL, applied_at TEXT NOT NULL)"
             )
-        for version, description, sql in MIGRATIONS:
-            if version in done:
-                continue
-            self._conn.execute("BEGIN IMMEDIATE")
-            try:
+            done = {row[0] for row in self._conn.execute("SELECT version FROM schema_migrations")}
+            newer = [v for v in done if v > SCHEMA_VERSION]
+            if newer:
+                raise DataFormatError(
+                    self.path, f"schema version {max(newer)} is newer than this visnav's ({SCHEMA_VERSION})"
+                )
+            for version, description, sql in MIGRATIONS:
+                if version in done:
+                    continue
                 for statement in (s.strip() for s in sql.split(";")):
                     if statement:
                         self._conn.execute(statement)
@@ -109,10 +118,10 @@ class KnowledgeStore:
                     "INSERT INTO schema_migrations (version, description, applied_at) VALUES (?, ?, ?)",
                     (version, description, utc_now()),
                 )
-                self._conn.execute("COMMIT")
-            except BaseException:
-                self._conn.execute("ROLLBACK")
-                raise
+            self._conn.execute("COMMIT")
+        except BaseException:
+            self._conn.execute("ROLLBACK")
+            raise
 
     @property
     def schema_version(self) -> int:
