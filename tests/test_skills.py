@@ -231,9 +231,16 @@ def test_button_search_widens_when_the_pointing_misses_the_stated_area(scales, f
         answer = w.user.answer(query)
         if query.kind != POINT_AREA:
             return answer
-        along = transform_points(inverse(w.sim.pose), w.building.to_world(np.array([along_E, [0.0, 0.0]])))
-        p = np.asarray(answer.point_xy_m) + along[0] - along[1]
-        return dataclasses.replace(answer, point_xy_m=(float(p[0]), float(p[1])))
+        # a point given in the robot frame (as typed or scripted), off the button by along_E
+        w.sim.stop_guide()  # the simulated user's gesture is not used here
+        p = transform_points(inverse(w.sim.pose), w.building.to_world((true[:2] + along_E)[None, :]))[0]
+        return dataclasses.replace(
+            answer,
+            gesture=False,
+            point_xy_m=(float(p[0]), float(p[1])),
+            height_m=float(true[2]),
+            frame="robot",
+        )
 
     ctx = dataclasses.replace(ctx, ask=ask)
     proc = dataclasses.replace(w.procedures[BUTTON_POSE_AND_VIEW], search_scales=scales)

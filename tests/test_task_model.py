@@ -79,6 +79,7 @@ def test_elevator_model_analysis_given_missing_derivable_and_order():
         "elevator_model",
         "button_model",
         "panel_button_model",
+        "floor_display_model",
         "robot_arm",
         "robot_base",
     }

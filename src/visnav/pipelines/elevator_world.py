@@ -4,9 +4,10 @@ executor, detection evaluations on randomised buildings, and the figures (paper 
 * :class:`SimRobot` implements :class:`visnav.teaching.skills.RobotInterface` on a
   :class:`~visnav.sim.building_sim.BuildingSim` (sensor readings and commands only).
 * :class:`SimulatedUser` implements :class:`visnav.teaching.procedures.User`: it walks the route with the
-  LED device, points at the door / buttons with a configurable pointing error (in the robot's frame, as a
-  gesture the robot perceives), confirms candidates by looking at them, and, for tests, gives scripted
-  wrong answers first (a plain wall for the elevator, a button that does not light).
+  LED device, points at the door / buttons by holding the LED device up at them (a gesture the robot's
+  cameras see; a configurable placement error; the error of what the robot perceived is measured),
+  confirms candidates by looking at them, and, for tests, gives scripted wrong answers first (a plain
+  wall for the elevator, a button that does not light).
 * :class:`BuildingExecutor` implements :class:`visnav.teaching.procedures.PrimitiveExecutor` for the
   actions of ``take_elevator.yaml``: ``follow_route``, ``localize_elevator``, ``approach``,
   ``push_button``, ``verify_button_lit``, ``wait_door_open``, ``enter_car``, ``exit_car``.
@@ -46,13 +47,17 @@ from visnav.teaching.procedures import (
     Query,
 )
 from visnav.teaching.skills import (
+    DisplayModel,
     FreeSpacePlanner,
     PushFeedback,
     TraceFollower,
     button_lit,
+    display_model_from,
     door_open,
+    elevator_model_from,
     elevator_pose_in_map,
     go_to_pose,
+    read_floor_display,
     refine_button,
     scan_points,
     sensing_procedures,
@@ -136,32 +141,135 @@ class SimRobot:
         r = self.sim.push(target_xyz_robot)
         return PushFeedback(r.reached, r.contact, r.reason)
 
-    def floor_indicator(self) -> int:
-        return int(self.sim.car.floor)
+    def prepare_for(
+        self, kind: str, params: Mapping[str, Any], knowledge: Mapping[str, Any] | None = None
+    ) -> None:
+        """Eager teaching: get where ``kind`` is taught, driving with the same odometry as everywhere.
 
-    def prepare_for(self, kind: str, params: Mapping[str, Any]) -> None:
-        """The person takes the robot where ``kind`` is taught unless it is there (eager teaching)."""
+        To the elevator hall (the elevator's pose, the call button): the person walks there and the robot
+        follows the LED device. Into the car (the panel button): the person calls the car and holds its
+        door; the robot drives in on the taught elevator pose. Out at another floor (the route from the
+        elevator): the person pushes the floor's button; the robot rides, then drives out in front of the
+        door. Back to the start: guided. Nothing happens where the robot already is.
+        """
         sim, b = self.sim, self.sim.building
         floor = int(params.get("floor", sim.floor) or sim.floor)
-        pE = sim.pose_E()
-        in_hall = sim.floor == floor and -3.5 < pE[0] < -0.3 and abs(pE[1]) < 2.5
-        if kind in (ELEVATOR_POSE, BUTTON_POSE_AND_VIEW) and not in_hall:
-            sim.teleport(compose(b.T_world_E, np.array([-1.7, 0.2, 0.0])), floor=floor, odometry_noise_m=0.02)
+        elevator = _known_elevator(knowledge)
+        T_map_E = elevator_pose_in_map(elevator) if elevator is not None else None
+        recess = float((elevator or {}).get("recess_m", 0.15))
+        if kind in (ELEVATOR_POSE, BUTTON_POSE_AND_VIEW):
+            if not self._in_hall(floor):
+                self._guided_to(b.floors[sim.floor - 1].hall_point_E())
         elif kind == PANEL_POSE_AND_VIEW and not sim.inside_car():
-            sim.car.floor, sim.car.trip = sim.floor, None
-            sim.car.open_at, sim.car.close_at = sim.t_s, sim.t_s + 1e9  # the person holds the door
-            d, cd = b.config.door_recess_m, b.config.car_depth_m
-            sim.teleport(compose(b.T_world_E, np.array([d + cd / 2, 0.0, 0.0])), odometry_noise_m=0.02)
-            sim.car.close_at = sim.t_s + 2.0
+            if T_map_E is None:
+                raise ConfigError("the panel button is taught in the car: the elevator must be known first")
+            self._board(T_map_E, recess)
+            self._release_door()
         elif kind == ROUTE and params.get("from") == "elevator":
-            if not (sim.floor == floor and -1.6 < pE[0] < -0.4 and abs(pE[1]) < 0.8):
-                sim.teleport(
-                    compose(b.T_world_E, np.array([-0.9, 0.0, np.pi])), floor=floor, odometry_noise_m=0.02
-                )
+            pE = sim.pose_E()
+            if sim.floor == floor and -1.6 < pE[0] < -0.4 and abs(pE[1]) < 0.8:
+                return
+            if T_map_E is None:
+                raise ConfigError("the route from the elevator needs the elevator's pose first")
+            if not sim.inside_car():
+                self._board(T_map_E, recess)
+            if sim.floor != floor:
+                self._ride(floor)
+            self._drive_E(T_map_E, [np.array([0.3, 0.0, np.pi]), np.array([-0.9, 0.0, np.pi])])
+            self._release_door()
         elif kind == ROUTE and params.get("from") == "start":
             start = b.start_pose_world(floor)
-            if sim.floor != floor or np.hypot(*(sim.pose[:2] - start[:2])) > 1.0:
-                sim.teleport(start, floor=floor)
+            if sim.floor == floor and np.hypot(*(sim.pose[:2] - start[:2])) > 1.0:
+                self._guided_to(b.floors[floor - 1].far_end_E())
+
+    # ---- eager teaching: the person helps, the robot drives
+    def _in_hall(self, floor: int) -> bool:
+        pE = self.sim.pose_E()
+        return bool(self.sim.floor == floor and -3.5 < pE[0] < -0.3 and abs(pE[1]) < 2.5)
+
+    def _guided_to(self, target_E: FloatArray) -> None:
+        """The person walks from ahead of the robot to ``target_E`` along the floor's walking line; the
+        robot follows the LED device (:func:`visnav.teaching.skills.follow_guide`)."""
+        from visnav.teaching.skills import follow_guide
+        from visnav.vision.led_tracker import LedTracker
+
+        sim, b = self.sim, self.sim.building
+        line = b.to_world(_centreline_E(b.floors[sim.floor - 1]))
+        target = b.to_world(np.asarray(target_E, dtype=float).reshape(1, 2))[0]
+        path = _path_between(line, sim.pose[:2], target)
+        sim.start_guide(_ahead_on_path(path, sim.pose[:2], 1.2))
+        follow_guide(self, LedTracker(camera=sim.omni), FreeSpacePlanner(radius_m=self.radius_m))
+        sim.stop_guide()
+
+    def _drive_E(self, T_map_E: FloatArray, waypoints_E: list[FloatArray]) -> bool:
+        planner = FreeSpacePlanner(radius_m=self.radius_m, fov_rad=float(self.sim.scanner.fov_rad))
+        for wp in waypoints_E:
+            if not go_to_pose(self, compose(T_map_E, wp), planner, tol_m=0.08, max_time_s=40.0):
+                return False
+        return True
+
+    def _board(self, T_map_E: FloatArray, recess: float) -> None:
+        """The person calls the car and holds the door; the robot drives in (elevator frame waypoints, the
+        taught door recess; the car's back wall from the laser)."""
+        self._call_and_hold()
+        here = compose(inverse(T_map_E), self.pose_estimate())
+        via = [] if (abs(here[1]) < 0.1 and -1.0 < here[0] < -0.4) else [np.array([-0.8, 0.0, 0.0])]
+        pts = transform_points(compose(inverse(T_map_E), self.pose_estimate()), scan_points(self))
+        ahead = pts[(np.abs(pts[:, 1]) < 0.3) & (pts[:, 0] > recess + 0.3)]
+        back = float(np.median(ahead[:, 0])) if ahead.shape[0] else recess + 1.4
+        self._drive_E(T_map_E, [*via, np.array([0.5 * (recess + back), 0.0, 0.0])])
+
+    def _call_and_hold(self) -> None:
+        sim = self.sim
+        if not sim.door_open():
+            sim.car.call(sim.t_s, sim.floor)
+            t0 = sim.t_s
+            while not sim.door_open() and sim.t_s - t0 < 60.0:
+                self.wait(0.5)
+        sim.car.close_at = np.inf  # the person holds the door
+
+    def _ride(self, floor: int) -> None:
+        sim = self.sim
+        sim.car.close_at = sim.t_s + 1.0  # the person lets the door go and pushes the floor's button
+        sim.car.press(sim.t_s, floor)
+        t0 = sim.t_s
+        while (sim.floor != floor or not sim.door_open()) and sim.t_s - t0 < 90.0:
+            self.wait(0.5)
+        sim.car.close_at = np.inf
+
+    def _release_door(self) -> None:
+        sim = self.sim
+        if sim.car.close_at == np.inf:
+            sim.car.close_at = sim.t_s + 2.0
+
+
+def _known_elevator(knowledge: Mapping[str, Any] | None) -> Mapping[str, Any] | None:
+    """The value of the first elevator-pose piece in ``knowledge`` (role or name -> piece)."""
+    for piece in (knowledge or {}).values():
+        if getattr(piece, "kind", None) == ELEVATOR_POSE:
+            return dict(piece.value)
+    return None
+
+
+def _path_between(line: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
+    """The part of the polyline ``line`` between the projections of ``a`` and ``b``, oriented from ``a`` to
+    ``b``, with ``b`` appended."""
+    seg = np.diff(line, axis=0)
+    L = np.linalg.norm(seg, axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(L)])
+
+    def arc(p: FloatArray) -> float:
+        t = np.clip(np.einsum("ij,ij->i", p - line[:-1], seg) / np.maximum(L**2, 1e-9), 0, 1)
+        d = np.linalg.norm(line[:-1] + t[:, None] * seg - p, axis=1)
+        i = int(np.argmin(d))
+        return float(cum[i] + t[i] * L[i])
+
+    sa, sb = arc(a), arc(b)
+    inner = line[(cum > min(sa, sb)) & (cum < max(sa, sb))]
+    if sa > sb:
+        inner = inner[::-1]
+    pa = np.array([np.interp(sa, cum, line[:, 0]), np.interp(sa, cum, line[:, 1])])
+    return np.vstack([pa, inner, b])
 
 
 # -------------------------------------------------------------------------------------------- user
@@ -179,7 +287,8 @@ class SimulatedUser:
     rng : numpy.random.Generator
         Draws the pointing errors.
     pointing_error_m : float, default=0.1
-        Std of the pointed point (each horizontal axis) [m].
+        Std of where the person holds the LED device when pointing, along the wall [m] (half of it for a
+        button, along the wall and vertically).
     wrong_answers : dict, optional
         ``piece name -> list`` of wrong answers given on the first asks: ``"wall"`` (points at a plain wall),
         ``"dead_button"`` (points at and confirms a button that does not light).
@@ -194,7 +303,9 @@ class SimulatedUser:
     wrong_answers: dict[str, list[str]] = field(default_factory=dict)
     targets: dict[str, str] = field(default_factory=dict)
     log: list[str] = field(default_factory=list)
+    pointing_errors_m: list[float] = field(default_factory=list)
     _current: dict[str, str] = field(default_factory=dict)
+    _pointed: FloatArray | None = None
 
     def answer(self, query: Query) -> Answer:
         if query.kind == GUIDE:
@@ -238,45 +349,61 @@ class SimulatedUser:
         raise ConfigError(f"the simulated user does not know which button {piece!r} is")
 
     def _point(self, query: Query) -> Answer:
+        """The person holds the LED device up at the target (a gesture the robot's cameras see): in front
+        of the door's centre, or on the button's face; the hand's placement error is Gaussian along the wall
+        (std ``pointing_error_m`` for the door, half of it for a button, also vertically)."""
         sim, b = self.sim, self.sim.building
         wrong = self._wrong(query.piece)
-        err = self.rng.normal(0.0, self.pointing_error_m, 2)
-        if (
+        pe = self.pointing_error_m
+        is_door = (
             query.payload.get("frame") == "map"
             or "elevator" in query.prompt.lower()
             and "button" not in query.prompt.lower()
-        ):
-            target_E = (
-                np.array([0.1, 0.0])
-                if wrong != "wall"
-                else np.array([0.0, -b.floors[0].hall_half_width_m + 0.6])
-            )
-            self.log.append(f"point {query.piece}: {'a plain wall' if wrong == 'wall' else 'the door'}")
-            rel = transform_points(inverse(sim.pose), b.to_world(target_E[None, :]))[0] + err
-            return Answer(
-                kind=POINT_AREA, point_xy_m=(float(rel[0]), float(rel[1])), radius_m=0.6, frame="robot"
-            )
-        name = self._target_button(query.piece)
-        if wrong == "dead_button":
-            name = self._dead_button(name)
-        elif wrong == "wall":
-            name = ""
-        self._current[query.piece] = name
-        if name:
-            bt = b.button(name)
-            xyz = np.array([*b.to_world(bt.centre_E[None, :2])[0], bt.centre_E[2]])
-        else:  # a plain stretch of wall
-            xyz = np.array([*b.to_world(np.array([[0.0, -b.floors[0].hall_half_width_m + 0.6]]))[0], 1.1])
-        err3 = self.rng.normal(0.0, self.pointing_error_m * 0.5, 3)
-        rel = transform_points(inverse(sim.pose), xyz[None, :2])[0] + err3[:2]
-        self.log.append(f"point {query.piece}: {name or 'a plain wall'}")
-        return Answer(
-            kind=POINT_AREA,
-            point_xy_m=(float(rel[0]), float(rel[1])),
-            height_m=float(xyz[2] + err3[2]),
-            radius_m=0.15,
-            frame="robot",
         )
+        if is_door:
+            recess = b.config.door_recess_m
+            target_E = (
+                np.array([recess, 0.0, 1.0])
+                if wrong != "wall"
+                else np.array([0.0, -b.floors[0].hall_half_width_m + 0.6, 1.0])
+            )
+            normal_E, scale, radius = np.pi, 1.0, 0.6
+            self.log.append(f"point {query.piece}: {'a plain wall' if wrong == 'wall' else 'the door'}")
+        else:
+            name = self._target_button(query.piece)
+            if wrong == "dead_button":
+                name = self._dead_button(name)
+            elif wrong == "wall":
+                name = ""
+            self._current[query.piece] = name
+            if name:
+                bt = b.button(name)
+                target_E, normal_E = bt.centre_E.copy(), float(bt.normal_rad)
+            else:  # a plain stretch of wall
+                target_E = np.array([0.0, -b.floors[0].hall_half_width_m + 0.6, 1.1])
+                normal_E = np.pi
+            scale, radius = 0.5, 0.15
+            self.log.append(f"point {query.piece}: {name or 'a plain wall'}")
+        n = np.array([np.cos(normal_E), np.sin(normal_E)])
+        along = np.array([-n[1], n[0]])
+        err = self.rng.normal(0.0, pe * scale, 2)  # along the wall, vertical
+        held_E = np.array([*(target_E[:2] + 0.03 * n + err[0] * along), target_E[2] + err[1]])
+        stand_E = target_E[:2] + 0.45 * n + 0.3 * along
+        target_w = np.array([*b.to_world(target_E[None, :2])[0], target_E[2]])
+        held_w = np.array([*b.to_world(held_E[None, :2])[0], held_E[2]])
+        sim.point_with_device(held_w, b.to_world(stand_E[None, :])[0])
+        self._pointed = target_w
+        return Answer(kind=POINT_AREA, gesture=True, radius_m=radius, text="pointing with the LED device")
+
+    def record_pointing(self, xyz_robot: ArrayLike) -> None:
+        """The robot's perceived pointed point (robot frame, at the true pose now): its error against the
+        target the person meant is kept in ``pointing_errors_m`` (evaluation only)."""
+        if getattr(self, "_pointed", None) is None:
+            return
+        p = np.asarray(xyz_robot, dtype=float).reshape(3)
+        world = np.array([*transform_points(self.sim.pose, p[None, :2])[0], p[2]])
+        self.pointing_errors_m.append(float(np.linalg.norm(world - self._pointed)))
+        self._pointed = None
 
     def _dead_button(self, name: str) -> str:
         dead = [bt.name for bt in self.sim.building.buttons if not bt.lights]
@@ -341,8 +468,15 @@ def _ahead_on_path(path: FloatArray, xy: FloatArray, ahead_m: float) -> FloatArr
 class BuildingExecutor:
     """Runs the primitives of ``take_elevator.yaml`` on the simulated robot (see the module docstring)."""
 
-    def __init__(self, robot: SimRobot, *, planner: FreeSpacePlanner | None = None) -> None:
+    def __init__(
+        self, robot: SimRobot, *, planner: FreeSpacePlanner | None = None, check_arrival: bool = True
+    ) -> None:
         self.robot = robot
+        self.check_arrival = check_arrival
+        self.display_model = DisplayModel()
+        self.elevator_model = ElevatorModel()
+        # every floor-display reading: time, what was read (None: unreadable), what the display showed
+        self.floor_readings: list[dict[str, Any]] = []
         self.sim = robot.sim
         self.planner = planner or FreeSpacePlanner(
             radius_m=robot.radius_m, fov_rad=float(self.sim.scanner.fov_rad)
@@ -376,6 +510,12 @@ class BuildingExecutor:
         if "elevator" in call.knowledge:
             self.elevator_value = call.knowledge["elevator"].value
             self.T_map_E = elevator_pose_in_map(self.elevator_value)
+        for role in ("model", "door"):  # the elevator's object model feeds the laser fits
+            piece = call.knowledge.get(role)
+            if piece is not None and piece.name == "elevator_model":
+                self.elevator_model = elevator_model_from(piece.value)
+        if "display" in call.knowledge:
+            self.display_model = display_model_from(call.knowledge["display"].value)
         out: Outcome = handler(call)
         self.log.append(f"{self.robot.time_s:8.1f} s {call.action}: {'ok' if out else out.reason}")
         return Outcome(out.success, out.reason, self.robot.time_s - t0, out.evidence, out.blame)
@@ -426,7 +566,7 @@ class BuildingExecutor:
         turn_to(self.robot, float(np.arctan2(to_door[1], to_door[0])))  # look where the door should be
         pose = self.robot.pose_estimate()
         T_robot_E_prior = compose(inverse(pose), self._E)
-        fit = ElevatorModel().fit(scan_points(self.robot), T_robot_E_prior[:2], 1.0)
+        fit = self.elevator_model.fit(scan_points(self.robot), T_robot_E_prior[:2], 1.0)
         if not isinstance(fit, ElevatorFit):
             return Outcome(
                 False, f"elevator not found where it was taught: {fit.reason}", blame=("elevator",)
@@ -631,9 +771,15 @@ class BuildingExecutor:
             self._relocalize_in_car()
             turn_to(self.robot, float(wrap_angle(self._E[2] + np.pi)))
         t0 = self.robot.time_s
+        read: int | None = None
         while self.robot.time_s - t0 < timeout_s:
             is_open, info, pts_E = self._door_state()
-            if is_open and (not inside or not floor or self.robot.floor_indicator() == floor):
+            if is_open and inside and floor:
+                read = self._read_floor()
+                if self.check_arrival and read != floor:
+                    self.robot.wait(0.5)  # not (known to be) the floor: stay on
+                    continue
+            if is_open:
                 ev = self.elevator_value or {}
                 beyond = pts_E[
                     (np.abs(pts_E[:, 1]) < float(ev.get("gap_width_m", 1.0)) / 2 - 0.1)
@@ -646,11 +792,34 @@ class BuildingExecutor:
                     evidence={
                         **info,
                         "waited_s": self.robot.time_s - t0,
-                        "floor_indicator": self.robot.floor_indicator(),
+                        "floor_read": read,
                     },
                 )
             self.robot.wait(0.5)
         return Outcome(False, f"the door did not open within {timeout_s:.0f} s")
+
+    def _read_floor(self) -> int | None:
+        """Read the car's floor display from the camera; each reading is logged with what the display
+        really showed (``floor_readings``, for the evaluation only)."""
+        ev = self.elevator_value or {}
+        T_robot_E = compose(inverse(self.robot.pose_estimate()), self._E)
+        got = read_floor_display(
+            self.robot,
+            T_robot_E,
+            float(ev.get("gap_width_m", 1.0)),
+            float(ev.get("recess_m", 0.15)),
+            self.display_model,
+        )
+        self.floor_readings.append(
+            {
+                "t_s": round(self.robot.time_s, 2),
+                "read": got.floor,
+                "shown": int(self.sim.car.shown_floor(self.sim.t_s)),
+                "reason": got.reason,
+                "checked": self.check_arrival,
+            }
+        )
+        return got.floor
 
     def _via(self, waypoints_E: list[FloatArray], what: str) -> Outcome:
         for target_E in waypoints_E:
@@ -692,7 +861,7 @@ class BuildingExecutor:
         """Fit the elevator model where it should be and correct the pose estimate (no-op when not found)."""
         pose = self.robot.pose_estimate()
         prior = compose(inverse(pose), self._E)
-        fit = ElevatorModel().fit(scan_points(self.robot), prior[:2], 0.8)
+        fit = self.elevator_model.fit(scan_points(self.robot), prior[:2], 0.8)
         if not isinstance(fit, ElevatorFit):
             return None
         corrected = compose(self._E, inverse(fit.T_robot_elevator))
@@ -723,10 +892,20 @@ def make_world(
     pointing_error_m: float = 0.1,
     wrong_answers: Mapping[str, list[str]] | None = None,
     encoder_errors: EncoderErrorModel | None = None,
+    check_arrival: bool = True,
+    reopen_probability: float = 0.0,
 ) -> ElevatorWorld:
-    """Build the simulation of ``building`` with a robot, a simulated user and the sensor procedures."""
+    """Build the simulation of ``building`` with a robot, a simulated user and the sensor procedures.
+
+    ``check_arrival``: the robot reads the car's floor display before it gets off (else it gets off when
+    the door opens, as in the paper); ``reopen_probability``: the chance that the door opens once more at
+    the departure floor after the floor button was pushed (someone calls the car as it closes).
+    """
     sim = BuildingSim(
-        building, rng, errors=encoder_errors if encoder_errors is not None else default_encoder_errors()
+        building,
+        rng,
+        errors=encoder_errors if encoder_errors is not None else default_encoder_errors(),
+        reopen_probability=reopen_probability,
     )
     sim.car.floor = int(rng.integers(1, building.config.n_floors + 1))  # where the car waits at the start
     robot = SimRobot(sim)
@@ -736,8 +915,11 @@ def make_world(
         pointing_error_m=pointing_error_m,
         wrong_answers={k: list(v) for k, v in (wrong_answers or {}).items()},
     )
-    executor = BuildingExecutor(robot)
+    executor = BuildingExecutor(robot, check_arrival=check_arrival)
     procedures = sensing_procedures(sim.omni, radius_m=robot.radius_m, fov_rad=float(sim.scanner.fov_rad))
+    for kind in (ELEVATOR_POSE, BUTTON_POSE_AND_VIEW, PANEL_POSE_AND_VIEW):
+        if kind in procedures:
+            procedures[kind] = replace(procedures[kind], on_pointed=user.record_pointing)
     panel = procedures.get(PANEL_POSE_AND_VIEW)
     if panel is not None:
         procedures[PANEL_POSE_AND_VIEW] = replace(panel, relocalize=executor.relocalize_in_car_if_known)

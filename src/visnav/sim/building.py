@@ -40,7 +40,19 @@ __all__ = [
     "ElevatorCar",
     "random_building",
     "office_building",
+    "small_building",
+    "DISPLAY_HEIGHT_M",
+    "DISPLAY_OFFSET_M",
+    "DIGIT_HEIGHT_M",
 ]
+
+# The car's floor display: one seven-segment digit on the car's front wall (inside, facing into the car),
+# beside the door on the +y side of the elevator frame; centre height above the floor, offset of its centre
+# from the gap's edge along y, and digit height [m] (the nominal values; the task model's object model
+# ``floor_display`` carries what the robot knows of them).
+DISPLAY_HEIGHT_M = 1.5
+DISPLAY_OFFSET_M = 0.075
+DIGIT_HEIGHT_M = 0.09
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -181,6 +193,26 @@ class ElevatorCar:
     def door_open(self, t_s: float) -> bool:
         return bool(self.open_at <= t_s < self.close_at)
 
+    def shown_floor(self, t_s: float) -> int:
+        """The floor display's digit: the car's floor; the next one from half-way through a trip."""
+        if self.trip is None:
+            return int(self.floor)
+        arrival, dest = self.trip
+        half = 0.5 * abs(dest - self.floor) * self.config.travel_s_per_floor
+        return int(dest if t_s >= arrival - half else self.floor)
+
+    def reopen_before_departure(self, t_s: float, hold_s: float = 4.0) -> None:
+        """Someone at the car's floor pushes the call button as the door closes after a car-button push: the
+        door opens again at this floor for ``hold_s`` before the car leaves (a disturbance that a robot
+        which does not check its arrival takes for the arrival)."""
+        if self.trip is None:
+            return
+        depart = self.trip[0] - abs(self.trip[1] - self.floor) * self.config.travel_s_per_floor
+        self.open_at, self.close_at = depart + 1.0, depart + 1.0 + hold_s
+        self.log.append((depart + 1.0, f"door reopened at floor {self.floor} (a hall call)"))
+        travel = abs(self.trip[1] - self.floor) * self.config.travel_s_per_floor
+        self.trip = (self.close_at + travel, self.trip[1])
+
     def update(self, t_s: float, doorway_occupied: bool = False) -> None:
         """Advance the state to time ``t_s``; an occupied doorway keeps an open door from closing."""
         if self.trip is not None and t_s >= self.trip[0]:
@@ -238,6 +270,8 @@ class Building:
         +1 when the car panel is on the car's +y wall, -1 on its -y wall.
     wall_grey : int
         Grey level of the walls in camera images (0-255).
+    display_height_m : float
+        Height of the floor display's centre above the car floor [m] (:meth:`floor_display_E`).
     """
 
     config: BuildingConfig
@@ -246,6 +280,7 @@ class Building:
     buttons: tuple[Button, ...]
     panel_side: int = -1
     wall_grey: int = 170
+    display_height_m: float = DISPLAY_HEIGHT_M
 
     def __post_init__(self) -> None:
         if len(self.floors) != self.config.n_floors:
@@ -280,6 +315,11 @@ class Building:
                 [d, -cw / 2, d, -g / 2],
             ]
         )
+
+    def floor_display_E(self) -> FloatArray:
+        """Centre (3,) of the car's floor display in the elevator frame [m]; it faces +x (into the car)."""
+        g, d = self.config.gap_width_m, self.config.door_recess_m
+        return np.array([d, g / 2 + DISPLAY_OFFSET_M, self.display_height_m])
 
     def door_segment_E(self) -> FloatArray:
         d, g = self.config.door_recess_m, self.config.gap_width_m
@@ -438,6 +478,19 @@ def office_building() -> Building:
     buttons += _car_buttons(config, -1, "rect", 0.05, config.door_recess_m + 0.35, 1.25, 2)
     return Building(
         config=config, floors=floors, T_world_E=np.array([12.0, 8.0, np.pi / 2]), buttons=tuple(buttons)
+    )
+
+
+def small_building() -> Building:
+    """A small two-floor office (``--world small``, the console's browser tests): a short straight corridor
+    on each floor, the same elevator and buttons as :func:`office_building`."""
+    office = office_building()
+    floors = (
+        FloorPlan(hall_depth_m=3.5, hall_half_width_m=3.0, corridor_x_m=-2.6, corridor_length_m=3.0),
+        FloorPlan(hall_depth_m=3.5, hall_half_width_m=3.0, corridor_x_m=-2.4, corridor_length_m=3.0),
+    )
+    return Building(
+        config=office.config, floors=floors, T_world_E=office.T_world_E, buttons=office.buttons
     )
 
 

@@ -20,7 +20,15 @@ from visnav.vision.robot_cameras import CameraView, LevelCamera, OmniCamera
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["render_camera", "render_omni", "button_pixel_boxes", "PersonState", "LED_HEIGHT_M"]
+__all__ = [
+    "render_camera",
+    "render_omni",
+    "button_pixel_boxes",
+    "PersonState",
+    "DisplayState",
+    "PointerState",
+    "LED_HEIGHT_M",
+]
 
 LED_HEIGHT_M = 1.0  # the teaching device is held at 1 m
 _LIT_BGR = (40, 170, 255)
@@ -34,6 +42,30 @@ class PersonState:
 
     xy: FloatArray
     device_visible: bool = True
+    device_xyz: FloatArray | None = None  # where the device is held (world, z up); default: LED_HEIGHT_M
+
+
+@dataclass(frozen=True)
+class DisplayState:
+    """The car's floor display as drawn: centre [m, world, z above the floor], the direction it faces
+    [rad, world], the digit shown and the digit's height [m]."""
+
+    centre_xyz: FloatArray
+    normal_rad: float
+    digit: int
+    digit_height_m: float
+
+
+@dataclass(frozen=True)
+class PointerState:
+    """The person's teaching device held up to point at something: its 3-D position [m, world]."""
+
+    xyz: FloatArray
+    radius_m: float = 0.02
+
+
+_DIGIT_BGR = (70, 235, 60)  # green digits: neither the red LED device nor a lit (orange) button
+_PLATE_BGR = (25, 25, 25)
 
 
 def _wall_texture(h: int, w: int, seed: int) -> FloatArray:
@@ -112,8 +144,13 @@ def render_camera(
     camera: LevelCamera,
     *,
     rng: np.random.Generator | None = None,
+    display: DisplayState | None = None,
+    pointer: PointerState | None = None,
 ) -> tuple[CameraView, list[Button], FloatArray]:
-    """Render the pinhole view; returns the view, the buttons drawn and their true pixel boxes (N, 4)."""
+    """Render the pinhole view; returns the view, the buttons drawn and their true pixel boxes (N, 4).
+
+    ``display``: the car's floor display (a seven-segment digit) when the car is in view; ``pointer``: the
+    red LED of the person's teaching device held up to point at a button (a disc, occluded by walls)."""
     W, H, f = camera.width_px, camera.height_px, camera.f_px
     u = np.arange(W, dtype=float)
     off = np.arctan2(camera.cx - u, f)
@@ -138,7 +175,92 @@ def render_camera(
         pr = np.column_stack([transform_points(T_robot_world, corners[:, :2]), corners[:, 2]])
         pu, pv, _ = view.project(pr)
         _draw_button(img, b, np.column_stack([pu, pv]), b.name in lit and b.lights)
+    if display is not None:
+        _draw_display(img, view, display, T_world_robot, walls)
+    if pointer is not None:
+        _draw_pointer(img, view, pointer, T_world_robot, walls)
     return CameraView(image=img, camera=camera, yaw_rad=float(yaw_rad)), shown, boxes
+
+
+def _visible_from(
+    T_world_robot: FloatArray, xy_world: FloatArray, walls: FloatArray, normal_rad: float | None
+) -> bool:
+    """The point faces the camera (when ``normal_rad`` is given) and no wall stands in front of it."""
+    cam = np.asarray(T_world_robot[:2], dtype=float)
+    to_cam = cam - xy_world
+    if normal_rad is not None and np.dot(to_cam, [np.cos(normal_rad), np.sin(normal_rad)]) <= 0.05:
+        return False
+    rng_to = float(np.hypot(*to_cam))
+    bearing = float(np.arctan2(-to_cam[1], -to_cam[0]))
+    wall_r = float(ray_segment_intersection(cam, bearing, walls)[0])
+    return not wall_r < rng_to - 0.03
+
+
+def _wall_quads(
+    centre: FloatArray, normal_rad: float, boxes: list[tuple[float, float, float, float]]
+) -> list[FloatArray]:
+    """World corners (4, 3) of boxes (x0, y0, x1, y1) [m] drawn on a wall around ``centre``: x to the right
+    of a viewer facing the wall, y downwards."""
+    right = np.array([-np.sin(normal_rad), np.cos(normal_rad), 0.0])  # the viewer looks along -normal
+    up = np.array([0.0, 0.0, 1.0])
+    quads = []
+    for x0, y0, x1, y1 in boxes:
+        pts = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+        quads.append(np.array([centre + x * right - y * up for x, y in pts]))
+    return quads
+
+
+def _project_quads(view: CameraView, T_world_robot: FloatArray, quads: list) -> list:
+    from visnav.geometry import inverse
+
+    T_robot_world = inverse(T_world_robot)
+    out = []
+    for q in quads:
+        pr = np.column_stack([transform_points(T_robot_world, q[:, :2]), q[:, 2]])
+        u, v, depth = view.project(pr)
+        if np.any(depth < 0.1):
+            return []
+        out.append(np.round(np.column_stack([u, v])).astype(np.int32))
+    return out
+
+
+def _draw_display(
+    img: NDArray[np.uint8], view: CameraView, d: DisplayState, T_world_robot: FloatArray, walls: FloatArray
+) -> None:
+    from visnav.vision.floor_display import ASPECT, SEGMENT_BOXES, segments_of
+
+    c = np.asarray(d.centre_xyz, dtype=float)
+    if not _visible_from(T_world_robot, c[:2], walls, d.normal_rad):
+        return
+    hgt = d.digit_height_m
+    wid = ASPECT * hgt
+    plate = [(-0.8 * wid, -0.7 * hgt, 0.8 * wid, 0.7 * hgt)]
+    segs = [
+        (x0 * hgt - wid / 2, y0 * hgt - hgt / 2, x1 * hgt - wid / 2, y1 * hgt - hgt / 2)
+        for x0, y0, x1, y1 in (SEGMENT_BOXES[s] for s in segments_of(d.digit))
+    ]
+    quads = _project_quads(view, T_world_robot, _wall_quads(c, d.normal_rad, plate + segs))
+    if not quads:
+        return
+    cv2.fillConvexPoly(img, quads[0], _PLATE_BGR, lineType=cv2.LINE_AA)
+    for q in quads[1:]:
+        cv2.fillConvexPoly(img, q, _DIGIT_BGR, lineType=cv2.LINE_AA)
+
+
+def _draw_pointer(
+    img: NDArray[np.uint8], view: CameraView, p: PointerState, T_world_robot: FloatArray, walls: FloatArray
+) -> None:
+    from visnav.geometry import inverse
+
+    xyz = np.asarray(p.xyz, dtype=float)
+    if not _visible_from(T_world_robot, xyz[:2], walls, None):
+        return
+    rel = transform_points(inverse(T_world_robot), xyz[None, :2])[0]
+    u, v, depth = view.project(np.array([[rel[0], rel[1], xyz[2]]]))
+    if depth[0] < 0.1:
+        return
+    r = max(int(round(view.camera.f_px * p.radius_m / depth[0])), 1)
+    cv2.circle(img, (int(round(u[0])), int(round(v[0]))), r, (30, 30, 240), -1, cv2.LINE_AA)
 
 
 def _draw_button(img: NDArray[np.uint8], b: Button, quad: FloatArray, lit: bool) -> None:
@@ -219,8 +341,15 @@ def render_omni(
     body = (dcol[None, :] <= half_w) & (rows >= top) & (rows <= bottom)
     img[body] = (120, 60, 40)  # dark blue clothes (BGR)
     if person.device_visible:
-        led_row = camera.row_of(np.arctan2(LED_HEIGHT_M - camera.height_m, rp))
-        led_half = max(np.arctan2(0.05, rp) * cols_per_rad, 0.8)
+        if person.device_xyz is not None:  # held up to point: the device's own bearing, range and height
+            dx = np.asarray(person.device_xyz[:2], dtype=float) - T_world_robot[:2]
+            r_led, z_led = max(float(np.hypot(*dx)), 0.3), float(person.device_xyz[2])
+            col = camera.column_of(float(np.arctan2(dx[1], dx[0]) - T_world_robot[2]))
+            dcol = np.abs((cc - col + camera.width_px / 2) % camera.width_px - camera.width_px / 2)
+        else:
+            r_led, z_led = rp, LED_HEIGHT_M
+        led_row = camera.row_of(np.arctan2(z_led - camera.height_m, r_led))
+        led_half = max(np.arctan2(0.05, r_led) * cols_per_rad, 0.8)
         led = (dcol[None, :] <= led_half) & (np.abs(rows - led_row) <= max(led_half, 0.8))
         img[led] = (30, 30, 240)
     return img

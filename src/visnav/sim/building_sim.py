@@ -19,8 +19,15 @@ from numpy.typing import ArrayLike, NDArray
 
 from visnav.errors import ConfigError, check_positive
 from visnav.geometry import compose, inverse, point_segment_distance, transform_points
-from visnav.sim.building import Building, ElevatorCar
-from visnav.sim.building_render import PersonState, render_camera, render_omni, visible_buttons
+from visnav.sim.building import DIGIT_HEIGHT_M, Building, ElevatorCar
+from visnav.sim.building_render import (
+    DisplayState,
+    PersonState,
+    PointerState,
+    render_camera,
+    render_omni,
+    visible_buttons,
+)
 from visnav.sim.odometry import EncoderErrorModel
 from visnav.sim.robot import DiffDriveParams, arc_step
 from visnav.sim.scanner import RangeScanner
@@ -114,6 +121,10 @@ class BuildingSim:
     omni: OmniCamera = field(default_factory=OmniCamera)
     arm: ArmModel = field(default_factory=ArmModel)
     dt_s: float = 0.1
+    # probability that, after a car button is pushed, someone calls the car at its floor as the door closes,
+    # so that the door opens once more before the car leaves (what a robot that does not read the floor
+    # display takes for its arrival)
+    reopen_probability: float = 0.0
 
     def __post_init__(self) -> None:
         self.car = ElevatorCar(self.building.config)
@@ -132,7 +143,9 @@ class BuildingSim:
         self.odom = self.pose.copy()
         self.lit: set[str] = set()
         self.person: Person | None = None
+        self.pointer: tuple[PointerState, float] | None = None  # the device held up, until that time [s]
         self.last_view: tuple[list, FloatArray] | None = None
+        self.last_yaw_rad = 0.0
         self.last_push: tuple[str | None, float] | None = None
         self.bumps = 0
         self.true_track: list[tuple[float, int, float, float, float]] = []
@@ -169,18 +182,56 @@ class BuildingSim:
         """One laser scan (B,) [m] in the scanner frame (``self.scanner.angles_rad``)."""
         return self.scanner.scan(self.walls(), self.pose, self.rng)
 
-    def omni_image(self) -> NDArray[np.uint8]:
-        person = None
-        if self.person is not None:
-            person = PersonState(self.person.xy, self.person.device_visible)
-        return render_omni(
-            self.walls(), self.pose, self.omni, person, wall_grey=self.building.wall_grey, rng=self.rng
+    def person_state(self) -> PersonState | None:
+        """The guide as the cameras see them (with the device held up while pointing)."""
+        pointer = self.pointing()
+        if self.person is None:
+            return None
+        return PersonState(
+            self.person.xy, self.person.device_visible, pointer.xyz if pointer is not None else None
         )
 
-    def camera_view(self, yaw_rad: float) -> tuple[CameraView, list, FloatArray]:
-        """Pinhole image with the pan unit at ``yaw_rad``; also the true buttons shown and their boxes."""
+    def omni_image(self, rng: np.random.Generator | None = None, *, noise: bool = True) -> NDArray[np.uint8]:
+        """The omnidirectional panorama (image noise from ``rng``, default the simulation's)."""
+        return render_omni(
+            self.walls(),
+            self.pose,
+            self.omni,
+            self.person_state(),
+            wall_grey=self.building.wall_grey,
+            rng=(rng if rng is not None else self.rng) if noise else None,
+        )
+
+    def display_state(self) -> DisplayState | None:
+        """The car's floor display when the car (and so its front wall) is at the robot's floor."""
+        if not self.car_here:
+            return None
+        b = self.building
+        c = b.floor_display_E()
+        xy = b.to_world(c[None, :2])[0]
+        return DisplayState(
+            np.array([xy[0], xy[1], c[2]]),
+            float(b.T_world_E[2]),
+            self.car.shown_floor(self.t_s),
+            DIGIT_HEIGHT_M,
+        )
+
+    def pointing(self) -> PointerState | None:
+        """The device held up to point, while it is (see :meth:`point_with_device`)."""
+        if self.pointer is None:
+            return None
+        state, until = self.pointer
+        if self.t_s > until:
+            self.pointer = None
+            return None
+        return state
+
+    def render_view(
+        self, yaw_rad: float, rng: np.random.Generator | None = None, *, noise: bool = True
+    ) -> tuple[CameraView, list, FloatArray]:
+        """Pinhole image with the pan unit at ``yaw_rad`` (no side effect: the console's live view)."""
         buttons = visible_buttons(self.building, self.floor, self.car_here, self.car.floor)
-        view, shown, boxes = render_camera(
+        return render_camera(
             self.building,
             self.walls(),
             buttons,
@@ -188,9 +239,16 @@ class BuildingSim:
             self.pose,
             float(yaw_rad),
             self.camera,
-            rng=self.rng,
+            rng=(rng if rng is not None else self.rng) if noise else None,
+            display=self.display_state(),
+            pointer=self.pointing(),
         )
+
+    def camera_view(self, yaw_rad: float) -> tuple[CameraView, list, FloatArray]:
+        """Pinhole image with the pan unit at ``yaw_rad``; also the true buttons shown and their boxes."""
+        view, shown, boxes = self.render_view(yaw_rad)
         self.last_view = (shown, boxes)
+        self.last_yaw_rad = float(yaw_rad)
         return view, shown, boxes
 
     # ------------------------------------------------------------------------------------ actions
@@ -289,7 +347,10 @@ class BuildingSim:
         elif bt.target_floor is not None and self.inside_car():
             if bt.target_floor != self.car.floor:
                 self.lit.add(name)
+            had_trip = self.car.trip is not None
             self.car.press(self.t_s, bt.target_floor)
+            if not had_trip and self.car.trip is not None and self.rng.random() < self.reopen_probability:
+                self.car.reopen_before_departure(self.t_s)
 
     def start_guide(
         self, path_world: ArrayLike, *, speed_mps: float = 0.6, device_visible: bool = True
@@ -302,6 +363,41 @@ class BuildingSim:
 
     def stop_guide(self) -> None:
         self.person = None
+        self.pointer = None
+
+    def point_with_device(self, xyz_world: ArrayLike, stand_xy: ArrayLike, *, hold_s: float = 1.0) -> None:
+        """The person stands at ``stand_xy`` (world) and holds the LED device up at ``xyz_world`` [m] for
+        ``hold_s`` seconds (a pointing gesture the robot's cameras see), then lowers it."""
+        self.person = Person(np.asarray(stand_xy, dtype=float).reshape(1, 2).repeat(2, axis=0))
+        self.person.s_m = self.person.length_m
+        self.pointer = (PointerState(np.asarray(xyz_world, dtype=float).reshape(3)), self.t_s + hold_s)
+        self._log()
+
+    def walk_guide(self, dxy_m: ArrayLike) -> bool:
+        """Move the guide by ``dxy_m`` (world) unless that takes them through a wall (keyboard walking in
+        the console); starts a guide at the robot's side when there is none. Returns whether they moved."""
+        d = np.asarray(dxy_m, dtype=float).reshape(2)
+        if self.person is None:
+            ahead = self.pose[:2] + 0.8 * np.array([np.cos(self.pose[2]), np.sin(self.pose[2])])
+            self.person = Person(np.vstack([ahead, ahead]))
+            self.person.s_m = self.person.length_m
+        here = self.person.xy
+        new = here + d
+        if point_segment_distance(new[None, :], self.walls()).min() < 0.2 or self._crosses_wall(here, new):
+            return False
+        self.person = Person(np.vstack([new, new]), device_visible=self.person.device_visible)
+        self.person.s_m = self.person.length_m
+        return True
+
+    def _crosses_wall(self, a: FloatArray, b: FloatArray) -> bool:
+        from visnav.geometry import ray_segment_intersection
+
+        step = b - a
+        dist = float(np.hypot(*step))
+        if dist < 1e-9:
+            return False
+        r = float(ray_segment_intersection(a, float(np.arctan2(step[1], step[0])), self.walls())[0])
+        return r <= dist + 0.2
 
     def teleport(
         self, pose_world: ArrayLike, *, floor: int | None = None, odometry_noise_m: float = 0.0

@@ -34,6 +34,8 @@ the car stands rigidly in front of the door, so positions inside the car are in 
                           the base stands so that the arm reaches the button (robot model's arm reach).
 ``wait_pose``             (derived, no query) ``{"frame": "elevator", "pose": [x, y, theta]}``: in front of
                           the door, out of the way, where the robot waits for the door to open.
+``quantity``              (asked as a number) ``{"value": v, "unit": str}``: a number the model asks for, with
+                          its unit and range in the piece's params (``unit``, ``min``, ``max``).
 ``model``                 a value given in the task model file itself (robot model, object models).
 
 A kind not listed may be added by registering a procedure for it; the engine only needs the registry.
@@ -55,8 +57,11 @@ BUTTON_POSE_AND_VIEW = "button_pose_and_view"
 PANEL_POSE_AND_VIEW = "panel_pose_and_view"
 APPROACH_POSE = "approach_pose"
 WAIT_POSE = "wait_pose"
+QUANTITY = "quantity"
 MODEL = "model"
-KINDS = (ROUTE, ELEVATOR_POSE, BUTTON_POSE_AND_VIEW, PANEL_POSE_AND_VIEW, APPROACH_POSE, WAIT_POSE, MODEL)
+KINDS = (
+    ROUTE, ELEVATOR_POSE, BUTTON_POSE_AND_VIEW, PANEL_POSE_AND_VIEW, APPROACH_POSE, WAIT_POSE, QUANTITY, MODEL
+)
 
 # ---- primitive types (paper section "Task Model": movements, hand motions, sensing skills) ------------
 FREE_MOVEMENT = "free_movement"
@@ -70,7 +75,8 @@ GUIDE = "guide"  # "please walk ahead with the LED device to ..."; the answer ma
 POINT_AREA = "point_area"  # "where is the elevator / the button?"; the answer is a rough area
 CONFIRM = "confirm"  # "is this the button?" (a candidate shown); the answer is yes/no
 YES_NO = "yes_no"  # any other yes/no question
-QUERY_KINDS = (GUIDE, POINT_AREA, CONFIRM, YES_NO)
+NUMBER = "number"  # "how far ...?": a number with its unit, in the range the payload gives
+QUERY_KINDS = (GUIDE, POINT_AREA, CONFIRM, YES_NO, NUMBER)
 
 
 def utc_now() -> str:
@@ -208,9 +214,14 @@ class Answer:
 
     POINT_AREA: ``point_xy_m`` (+ ``height_m`` for a button on a wall) and ``radius_m`` in ``frame``
     (``"map"`` = the robot's map frame of the current floor, ``"robot"``, ``"elevator"``, ``"car"``), or
-    ``bbox_px`` = (row0, col0, row1, col1) of an area in the camera image shown in the query.
+    ``bbox_px`` = (row0, col0, row1, col1) of an area in the camera image shown in the query, or
+    ``pixel_uv`` = (u, v) [px] clicked in the pinhole image taken with the pan unit at ``view_yaw_rad`` (a
+    viewing ray: the robot takes the range along it from its laser), or ``gesture=True``: the person is
+    pointing with the LED device now, for the robot's cameras to see.
     GUIDE: ``path_xy_m``, the path the person walks (in ``frame``); ``None`` if the robot observes it live.
-    CONFIRM / YES_NO: ``yes``.
+    CONFIRM / YES_NO: ``yes``; a CONFIRM answered ``yes=False`` with ``pixel_uv`` is a correction: "no, this
+    one" (the robot searches again at that pixel of the same view).
+    NUMBER: ``number`` in the unit of the query's payload.
     """
 
     kind: str
@@ -222,6 +233,10 @@ class Answer:
     path_xy_m: tuple[tuple[float, float], ...] | None = None
     yes: bool | None = None
     text: str = ""
+    pixel_uv: tuple[float, float] | None = None
+    view_yaw_rad: float | None = None
+    gesture: bool = False
+    number: float | None = None
 
 
 class NoAnswer(ConfigError):

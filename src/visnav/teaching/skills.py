@@ -21,7 +21,17 @@ odometry, arm feedback); nothing reads the simulator's truth. The procedures imp
   template are stored.
 
 Verification skills: :func:`button_lit` (the light turns on), :func:`door_open` (laser through the gap),
-arrival (:meth:`RobotInterface.floor_indicator`).
+arrival: :func:`read_floor_display` reads the car's floor display from the camera's pixels (the paper
+does not verify the arrival; checking it is a choice of the executor).
+
+Pointing (:func:`perceive_pointing`): the person holds the red-LED device up at the target; the robot
+finds it by colour in the omnidirectional image (its bearing), pans the camera there, finds it in the
+pinhole image (a viewing ray) and takes the range along the ray from the laser. A click on the camera
+image in the console is the same viewing ray (:func:`point_from_ray`).
+
+Object models: the task model's ``objects`` feed the detectors (:func:`elevator_model_from`,
+:func:`led_tracker_from`, :func:`button_shapes_from`, :func:`display_model_from`): door width and recess
+ranges, button shapes and size range, LED hue range and saturation, the floor display's place and size.
 """
 
 from __future__ import annotations
@@ -42,8 +52,10 @@ from visnav.teaching.procedures import (
     CONFIRM,
     ELEVATOR_POSE,
     GUIDE,
+    NUMBER,
     PANEL_POSE_AND_VIEW,
     POINT_AREA,
+    QUANTITY,
     ROUTE,
     Provenance,
     Query,
@@ -55,6 +67,7 @@ from visnav.teaching.procedures import (
     utc_now,
 )
 from visnav.vision.buttons import ButtonDetector, extract_template, match_template
+from visnav.vision.floor_display import ASPECT, DigitReading, read_digit
 from visnav.vision.led_tracker import LedDetection, LedTracker
 from visnav.vision.robot_cameras import CameraView, OmniCamera
 
@@ -84,6 +97,17 @@ __all__ = [
     "turn_to",
     "scan_points",
     "grid_waypoint",
+    "QuantityByAsking",
+    "DisplayModel",
+    "FloorReading",
+    "PointingPerception",
+    "perceive_pointing",
+    "point_from_ray",
+    "read_floor_display",
+    "elevator_model_from",
+    "led_tracker_from",
+    "button_shapes_from",
+    "display_model_from",
 ]
 
 
@@ -134,18 +158,208 @@ class RobotInterface(Protocol):
 
     def push(self, target_xyz_robot: ArrayLike) -> PushFeedback: ...
 
-    def floor_indicator(self) -> int:
-        """The floor shown by the car's indicator (read by the robot's camera)."""
-        ...
-
-    def prepare_for(self, kind: str, params: Mapping[str, Any]) -> None:
-        """Eager teaching: the person takes the robot where ``kind`` is taught (no-op if it is there)."""
+    def prepare_for(
+        self, kind: str, params: Mapping[str, Any], knowledge: Mapping[str, TaughtPiece] | None = None
+    ) -> None:
+        """Eager teaching: the robot gets where ``kind`` is taught (guided by the person, or driving on what
+        ``knowledge``, the piece's dependencies, tells it); a no-op where it already is."""
         ...
 
 
 def scan_points(robot: RobotInterface) -> FloatArray:
     """Current scan as robot-frame points (N, 2)."""
     return scan_to_points(robot.scan_angles_rad, robot.scan())
+
+
+# ------------------------------------------------------------------------------------ object models
+def _pair(value: Any, name: str, default: tuple[float, float]) -> tuple[float, float]:
+    if value is None:
+        return default
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"object model {name}: expected [low, high], got {value!r}") from None
+    return lo, hi
+
+
+def _geometric(obj: Mapping[str, Any] | None) -> Mapping[str, Any]:
+    return dict((obj or {}).get("geometric") or {})
+
+
+def _photometric(obj: Mapping[str, Any] | None) -> Mapping[str, Any]:
+    return dict((obj or {}).get("photometric") or {})
+
+
+def elevator_model_from(obj: Mapping[str, Any] | None, base: ElevatorModel | None = None) -> ElevatorModel:
+    """The laser elevator model with the object model's door width and recess ranges [m]."""
+    from dataclasses import replace
+
+    base = base or ElevatorModel()
+    g = _geometric(obj)
+    return replace(
+        base,
+        gap_width_range_m=_pair(g.get("door_width_m"), "elevator.door_width_m", base.gap_width_range_m),
+        recess_range_m=_pair(g.get("door_recess_m"), "elevator.door_recess_m", base.recess_range_m),
+    )
+
+
+def led_tracker_from(
+    obj: Mapping[str, Any] | None, camera: OmniCamera, *, device_height_m: float = 1.0
+) -> LedTracker:
+    """The LED device tracker with the object model's hue range [deg] and least saturation (0-1)."""
+    ph = _photometric(obj)
+    hue = ph.get("hue_deg")
+    sat = ph.get("min_saturation")
+    return LedTracker(
+        camera=camera,
+        device_height_m=device_height_m,
+        hue_range_deg=_pair(hue, "led_device.hue_deg", (0.0, 0.0)) if hue is not None else None,
+        min_saturation=int(round(float(sat) * 255)) if sat is not None else 120,
+    )
+
+
+def button_shapes_from(
+    obj: Mapping[str, Any] | None,
+) -> tuple[tuple[str, ...], tuple[float, float]]:
+    """The button shapes to search for and the size range [m] (push surface) from the object model."""
+    g = _geometric(obj)
+    shapes = tuple(str(x) for x in (g.get("shapes") or ("circle", "rect")))
+    bad = [x for x in shapes if x not in ("circle", "rect")]
+    if bad:
+        raise ConfigError(f"object model shapes: {bad[0]!r} is not 'circle' or 'rect'")
+    return shapes, _pair(g.get("size_m"), "size_m", (0.01, 0.2))
+
+
+@dataclass(frozen=True)
+class DisplayModel:
+    """The car's floor display as the task model describes it: on the car's front wall beside the door on
+    the elevator frame's +y side, ``offset_m`` from the gap's edge, centre ``height_m`` above the floor,
+    a digit ``digit_height_m`` high; ``search_m`` of margin around it for the pose error."""
+
+    height_m: float = 1.5
+    offset_m: float = 0.075
+    digit_height_m: float = 0.09
+    search_m: float = 0.12
+
+    def centre_E(self, gap_width_m: float, recess_m: float) -> FloatArray:
+        """The display's centre (3,) in the elevator frame."""
+        return np.array([recess_m, gap_width_m / 2 + self.offset_m, self.height_m])
+
+
+def display_model_from(obj: Mapping[str, Any] | None) -> DisplayModel:
+    g = _geometric(obj)
+    d = DisplayModel()
+    return DisplayModel(
+        height_m=float(g.get("height_m", d.height_m)),
+        offset_m=float(g.get("offset_from_gap_m", d.offset_m)),
+        digit_height_m=float(g.get("digit_height_m", d.digit_height_m)),
+        search_m=float(g.get("search_m", d.search_m)),
+    )
+
+
+# ------------------------------------------------------------------------------------------ pointing
+@dataclass(frozen=True)
+class PointingPerception:
+    """Where the robot saw the person point: the point (3,) [m, robot frame], the pixel in the view."""
+
+    xyz_robot: FloatArray
+    uv_px: tuple[float, float]
+    view_yaw_rad: float
+
+    def __bool__(self) -> bool:
+        return True
+
+
+@dataclass(frozen=True)
+class NoPointing:
+    reason: str
+
+    def __bool__(self) -> bool:
+        return False
+
+
+def point_from_ray(
+    robot: RobotInterface, yaw_rad: float, u_px: float, v_px: float, camera: Any
+) -> FloatArray | None:
+    """The robot-frame point (3,) on the viewing ray through pixel ``(u, v)`` of a view taken with the pan
+    unit at ``yaw_rad``, at the laser's range along the ray's bearing; ``None`` without a laser return."""
+    view = CameraView(image=np.zeros((1, 1, 3), np.uint8), camera=camera, yaw_rad=float(yaw_rad))
+    bearing = float(view.bearing_of(u_px))
+    rng = _range_at(robot.scan_angles_rad, robot.scan(), bearing, np.deg2rad(1.0))
+    if not np.isfinite(rng):
+        return None
+    return view.point_from_pixel(float(u_px), float(v_px), rng)
+
+
+def perceive_pointing(
+    robot: RobotInterface, tracker: LedTracker, *, max_wait_s: float = 5.0
+) -> PointingPerception | NoPointing:
+    """See the person point with the LED device (module docstring), then wait until it is lowered.
+
+    The omni image gives the device's bearing; the camera, panned there, shows it as a red blob: the blob
+    nearest the image centre is the device, its pixel a viewing ray; the laser gives the range along it.
+    """
+    det = tracker.detect(robot.omni_image())
+    if not isinstance(det, LedDetection):
+        return NoPointing(f"I do not see the LED device: {det.reason}")
+    view = robot.camera_view(det.bearing_rad)
+    mask = tracker.mask(view.image).astype(np.uint8)
+    n, _, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 1:
+        return NoPointing("the LED device is not in the camera image")
+    cx = view.camera.cx
+    k = 1 + int(np.argmin(np.abs(centroids[1:, 0] - cx) - 0.01 * stats[1:, cv2.CC_STAT_AREA]))
+    u, v = (float(c) for c in centroids[k])
+    xyz = point_from_ray(robot, view.yaw_rad, u, v, view.camera)
+    if xyz is None:
+        return NoPointing("the laser gives no range where the device points")
+    t0 = robot.time_s
+    while robot.time_s - t0 < max_wait_s and tracker.detect(robot.omni_image()):
+        robot.wait(0.5)  # the person lowers the device once the robot has seen it
+    return PointingPerception(xyz, (u, v), float(view.yaw_rad))
+
+
+# ------------------------------------------------------------------------------------ floor display
+@dataclass(frozen=True)
+class FloorReading:
+    """What the camera read on the floor display (``floor`` None: unreadable, with ``reason``)."""
+
+    floor: int | None
+    reason: str = ""
+    box_px: tuple[float, float, float, float] | None = None
+
+
+def read_floor_display(
+    robot: RobotInterface,
+    T_robot_E: ArrayLike,
+    gap_width_m: float,
+    recess_m: float,
+    model: DisplayModel | None = None,
+) -> FloorReading:
+    """Pan the camera to where the display should be (elevator frame, from the model) and read its digit
+    from the pixels (:func:`visnav.vision.floor_display.read_digit`) inside the projected search box."""
+    m = model or DisplayModel()
+    T = np.asarray(T_robot_E, dtype=float).reshape(3)
+    c_E = m.centre_E(gap_width_m, recess_m)
+    c = np.array([*transform_points(T, c_E[None, :2])[0], c_E[2]])
+    view = robot.camera_view(float(np.arctan2(c[1], c[0])))
+    half_w = 0.5 * m.digit_height_m + m.search_m
+    right = np.array([np.sin(T[2]), -np.cos(T[2])])  # along the front wall, as a viewer in the car sees it
+    corners = [
+        np.array([*(c[:2] + dx * right), c[2] + dz]) for dx in (-half_w, half_w) for dz in (-half_w, half_w)
+    ]
+    u, v, depth = view.project(np.asarray(corners))
+    if np.any(depth <= 0.1):
+        return FloorReading(None, "the display is behind the camera")
+    # a whole digit's width / height in this view (the wall is seen obliquely from most places in the car)
+    hd = 0.5 * m.digit_height_m
+    digit = [np.array([*(c[:2] + dx * ASPECT * right), c[2] + dz]) for dx in (-hd, hd) for dz in (-hd, hd)]
+    du, dv, _ = view.project(np.asarray(digit))
+    aspect = float(np.ptp(du) / max(np.ptp(dv), 1e-6))
+    got = read_digit(view.image, (u.min(), v.min(), u.max(), v.max()), expected_aspect=aspect)
+    if isinstance(got, DigitReading):
+        return FloorReading(int(got.digit), "", got.box_xyxy)
+    return FloorReading(None, got.reason)
 
 
 # -------------------------------------------------------------------------------------------- planner
@@ -806,7 +1020,10 @@ def _elevator_piece(request: TeachingRequest, context: TeachingContext) -> Taugh
 
 @dataclass
 class RouteByGuiding:
-    """``route``: teaching by guiding (paper "Route Teaching", Figs. 5-6)."""
+    """``route``: teaching by guiding (paper "Route Teaching", Figs. 5-6).
+
+    The LED device is found with the hue range and saturation of the task model's ``device`` object model
+    (the piece's dependency) when it gives them, else with ``tracker``."""
 
     tracker: LedTracker
     planner: FreeSpacePlanner = field(default_factory=FreeSpacePlanner)
@@ -814,9 +1031,17 @@ class RouteByGuiding:
     kind: str = ROUTE
     asks_user: bool = True
 
+    def _tracker(self, request: TeachingRequest) -> LedTracker:
+        device = request.dependencies.get("device")
+        if device is None or not _photometric(device.value):
+            return self.tracker
+        return led_tracker_from(
+            device.value, self.tracker.camera, device_height_m=self.tracker.device_height_m
+        )
+
     def teach(self, request: TeachingRequest, context: TeachingContext) -> TeachResult:
         robot: RobotInterface = context.robot
-        robot.prepare_for(self.kind, request.params)
+        robot.prepare_for(self.kind, request.params, {**context.knowledge, **request.dependencies})
         to = request.params.get("to", "the destination")
         prompt = f"Please walk ahead to {to} holding the LED device; I will follow you."
         if request.previous_rejection:
@@ -829,7 +1054,9 @@ class RouteByGuiding:
                 {"to": to, "floor": request.params.get("floor"), "from": request.params.get("from")},
             )
         )
-        result = follow_guide(robot, self.tracker, self.planner, follow_distance_m=self.follow_distance_m)
+        result = follow_guide(
+            robot, self._tracker(request), self.planner, follow_distance_m=self.follow_distance_m
+        )
         if not result:
             return Rejection(request.name, result.reason, {"duration_s": result.duration_s})
         frame = str(request.params.get("frame", f"map:{request.params.get('floor', robot.floor)}"))
@@ -877,12 +1104,49 @@ def _length(xy: FloatArray) -> float:
 
 
 def _area_in_robot(
-    answer: Any, robot: RobotInterface, T_map_E: FloatArray | None
-) -> tuple[FloatArray, float]:
-    """The pointed area's centre (x, y) in the robot frame and its radius."""
+    answer: Any,
+    robot: RobotInterface,
+    T_map_E: FloatArray | None,
+    *,
+    tracker: LedTracker | None = None,
+    on_pointed: Any = None,
+) -> tuple[FloatArray, float, float | None]:
+    """The pointed area's centre (x, y) in the robot frame, its radius, and the height of the pointed point
+    when it is known (a viewing ray or a gesture; ``None`` otherwise).
+
+    ``answer`` gives a point in a frame, a clicked pixel (a viewing ray), or a gesture the robot perceives
+    with ``tracker`` (:func:`perceive_pointing`); ``on_pointed(xyz_robot)`` is told what was perceived.
+    Raises :class:`ConfigError` with the reason when no point results.
+    """
+    radius = float(answer.radius_m if answer.radius_m else 0.5)
+    if getattr(answer, "gesture", False):
+        if tracker is None:
+            raise ConfigError("this robot cannot see a pointing gesture")
+        seen = perceive_pointing(robot, tracker)
+        if not isinstance(seen, PointingPerception):
+            raise ConfigError(seen.reason)
+        if on_pointed is not None:
+            on_pointed(seen.xyz_robot)
+        return seen.xyz_robot[:2].copy(), radius, float(seen.xyz_robot[2])
+    if getattr(answer, "pixel_uv", None) is not None:
+        yaw = float(answer.view_yaw_rad if answer.view_yaw_rad is not None else 0.0)
+        camera = robot.camera_view(yaw).camera
+        u, v = (float(c) for c in answer.pixel_uv)
+        if not (0 <= u < camera.width_px and 0 <= v < camera.height_px):
+            raise ConfigError(
+                f"the click ({u:.0f}, {v:.0f}) is outside the {camera.width_px}x{camera.height_px} image"
+            )
+        xyz = point_from_ray(robot, yaw, u, v, camera)
+        if xyz is None:
+            raise ConfigError("the laser sees nothing along the clicked ray")
+        if on_pointed is not None:
+            on_pointed(xyz)
+        return xyz[:2].copy(), radius, float(xyz[2])
     if answer.point_xy_m is None:
         raise ConfigError("the answer names no point")
     p = np.asarray(answer.point_xy_m, dtype=float).reshape(2)
+    if not np.all(np.isfinite(p)):
+        raise ConfigError("the pointed point is not finite")
     frame = answer.frame
     if frame == "robot":
         rel = p
@@ -892,29 +1156,47 @@ def _area_in_robot(
         rel = transform_points(inverse(robot.pose_estimate()), transform_points(T_map_E, p[None, :]))[0]
     else:
         rel = transform_points(inverse(robot.pose_estimate()), p[None, :])[0]
-    return rel, float(answer.radius_m if answer.radius_m else 0.5)
+    return rel, radius, None
+
+
+def _tracker_for(context: TeachingContext, robot: RobotInterface, tracker: LedTracker | None) -> LedTracker:
+    if tracker is not None:
+        return tracker
+    return led_tracker_from(context.object_models.get("led_device"), robot.omni_camera)
 
 
 @dataclass
 class ElevatorByPointing:
     """``elevator_pose``: the user points at the door; the laser scan is searched there (Figs. 7-8)."""
 
-    model: ElevatorModel = field(default_factory=ElevatorModel)
+    model: ElevatorModel | None = None  # default: from the task model's elevator object model
     kind: str = ELEVATOR_POSE
     asks_user: bool = True
+    tracker: LedTracker | None = None  # sees a pointing gesture (default: from the LED object model)
+    on_pointed: Any = None  # Callable[[xyz_robot], None]: told where the robot saw the pointing
 
     def teach(self, request: TeachingRequest, context: TeachingContext) -> TeachResult:
         robot: RobotInterface = context.robot
-        robot.prepare_for(self.kind, request.params)
+        robot.prepare_for(self.kind, request.params, {**context.knowledge, **request.dependencies})
         prompt = "Where is the elevator? Please point at its door."
         if request.previous_rejection:
             prompt = f"I could not find it there ({request.previous_rejection}). " + prompt
-        answer = context.ask(Query(POINT_AREA, request.name, prompt, {"frame": "map"}))
+        answer = context.ask(Query(POINT_AREA, request.name, prompt, {"frame": "map", "object": "the door"}))
         try:
-            centre, radius = _area_in_robot(answer, robot, None)
+            centre, radius, _ = _area_in_robot(
+                answer,
+                robot,
+                None,
+                tracker=_tracker_for(context, robot, self.tracker),
+                on_pointed=self.on_pointed,
+            )
         except ConfigError as exc:
             return Rejection(request.name, str(exc))
-        fit = locate_elevator(robot, centre, radius, self.model)
+        model = self.model
+        if model is None:
+            obj = request.dependencies["model"].value if "model" in request.dependencies else None
+            model = elevator_model_from(obj if obj is not None else context.object_models.get("elevator"))
+        fit = locate_elevator(robot, centre, radius, model)
         if not isinstance(fit, ElevatorFit):
             return Rejection(request.name, fit.reason, {"n_points": fit.n_points})
         pose = robot.pose_estimate()
@@ -946,9 +1228,11 @@ class ButtonByPointing:
     """``button_pose_and_view`` / ``panel_pose_and_view``: pointing, image search, user confirmation (Fig. 9).
 
     The camera pans to the pointed point; the detector searches the image area the pointing sphere
-    (``radius``) covers, widened by ``search_scales`` while it holds no pattern; candidates are offered
-    nearest to the pointed pixel first, at most ``max_candidates``; the first one the user confirms is
-    stored.
+    (``radius``) covers, widened by ``search_scales`` while it holds no pattern; only the shapes of the
+    task model's button object model are searched for, and a candidate whose size (from the laser range)
+    is outside the model's ``size_m`` range is dropped; candidates are offered nearest to the pointed pixel
+    first, at most ``max_candidates``; the first one the user confirms is stored. A "no" that clicks
+    another place of the shown image is a correction: the search starts again around that pixel.
     """
 
     kind: str = BUTTON_POSE_AND_VIEW
@@ -962,8 +1246,12 @@ class ButtonByPointing:
         )
     )
     max_candidates: int = 4
+    max_corrections: int = 2
     standoff_m: float = 0.8  # first drive this far in front of the pointed wall, facing it (0: stay)
     asks_user: bool = True
+    tracker: LedTracker | None = None  # sees a pointing gesture (default: from the LED object model)
+    on_pointed: Any = None  # Callable[[xyz_robot], None]: told where the robot saw the pointing
+    size_margin: float = 0.25  # a candidate's size may be this fraction outside the model's range
 
     def _face_the_area(self, robot: RobotInterface, centre: FloatArray, T_map_E: FloatArray) -> FloatArray:
         if self.standoff_m <= 0:
@@ -977,9 +1265,15 @@ class ButtonByPointing:
             robot.set_pose_estimate(compose(T_map_E, inverse(fit.T_robot_elevator)))  # the robot did not move
         return moved
 
+    def _object_model(self, request: TeachingRequest, context: TeachingContext) -> Mapping[str, Any] | None:
+        if "model" in request.dependencies:
+            return request.dependencies["model"].value
+        name = request.params.get("object")
+        return context.object_models.get(str(name)) if name else None
+
     def teach(self, request: TeachingRequest, context: TeachingContext) -> TeachResult:
         robot: RobotInterface = context.robot
-        robot.prepare_for(self.kind, request.params)
+        robot.prepare_for(self.kind, request.params, {**context.knowledge, **request.dependencies})
         elev = _elevator_piece(request, context)
         if elev is None:
             return Rejection(request.name, "the elevator's pose is not known yet")
@@ -997,46 +1291,103 @@ class ButtonByPointing:
             prompt = f"{request.previous_rejection}. " + prompt
         answer = context.ask(Query(POINT_AREA, request.name, prompt, {"frame": "elevator", "object": what}))
         try:
-            centre, radius = _area_in_robot(answer, robot, T_map_E)
+            centre, radius, pointed_z = _area_in_robot(
+                answer,
+                robot,
+                T_map_E,
+                tracker=_tracker_for(context, robot, self.tracker),
+                on_pointed=self.on_pointed,
+            )
         except ConfigError as exc:
             return Rejection(request.name, str(exc))
-        height = float(answer.height_m if answer.height_m is not None else 1.1)
+        if answer.height_m is not None:
+            height = float(answer.height_m)
+        elif pointed_z is not None:
+            height = pointed_z
+        else:
+            height = 1.1
+        if answer.radius_m is None and pointed_z is not None:
+            radius = 0.15  # a seen pointing or a clicked ray is precise to a few centimetres
         centre = self._face_the_area(robot, centre, T_map_E)
         if self.relocalize is not None:
             pose0 = robot.pose_estimate()
             self.relocalize()
             # the robot did not move: the pointed point stays where it is in the (corrected) map frame
             centre = transform_points(relative(robot.pose_estimate(), pose0), centre[None, :])[0]
+        shapes, size_range = button_shapes_from(self._object_model(request, context))
+        from dataclasses import replace
+
+        detector = replace(self.detector, shapes=shapes)
         yaw = float(np.arctan2(centre[1], centre[0]))
         view = robot.camera_view(yaw)
-        ranges = robot.scan()
-        angles = robot.scan_angles_rad
         u, v, depth = view.project(np.array([[centre[0], centre[1], height]]))
         if depth[0] <= 0.1:
             return Rejection(request.name, "the pointed area is behind the camera")
+        target_uv = (float(u[0]), float(v[0]))
+        offered_total = 0
+        for correction in range(self.max_corrections + 1):
+            result = self._search_and_confirm(
+                request, context, robot, view, target_uv, float(depth[0]), radius, detector, size_range,
+                T_map_E, what,
+            )
+            if isinstance(result, tuple):  # a correction: the user clicked the right place in the image
+                offered_total += result[1]
+                target_uv = result[0]
+                # the clicked pixel's depth: the laser range along its ray
+                xyz = point_from_ray(robot, view.yaw_rad, target_uv[0], target_uv[1], view.camera)
+                depth_now = float(view.project(xyz[None, :])[2][0]) if xyz is not None else float(depth[0])
+                depth = np.array([max(depth_now, 0.2)])
+                radius = min(radius, 0.15)
+                context.say(f"I look again where you clicked (correction {correction + 1}).")
+                continue
+            return result
+        return Rejection(request.name, f"no button confirmed after {self.max_corrections} corrections")
+
+    def _search_and_confirm(
+        self,
+        request: TeachingRequest,
+        context: TeachingContext,
+        robot: RobotInterface,
+        view: CameraView,
+        target_uv: tuple[float, float],
+        depth_m: float,
+        radius: float,
+        detector: ButtonDetector,
+        size_range: tuple[float, float],
+        T_map_E: FloatArray,
+        what: str,
+    ) -> TeachResult | tuple[tuple[float, float], int]:
+        ranges = robot.scan()
+        angles = robot.scan_angles_rad
+        u0, v0 = target_uv
         # the indicated area first; when it holds no button-shaped pattern, the pointing may have missed by
         # more than the stated radius: widen the window (candidates are still offered nearest first and
         # each one needs the user's confirmation, so a wider search cannot store a wrong button)
         for scale in self.search_scales:
-            half = float(view.camera.f_px * radius * scale / depth[0])
-            roi = np.array([u[0] - half, v[0] - half, u[0] + half, v[0] + half])
+            half = float(view.camera.f_px * radius * scale / depth_m)
+            roi = np.array([u0 - half, v0 - half, u0 + half, v0 + half])
             roi = np.clip(roi, 0, [view.camera.width_px, view.camera.height_px] * 2)
             if roi[2] - roi[0] < 12 or roi[3] - roi[1] < 12:
                 return Rejection(request.name, "the pointed area is outside the camera image")
-            found = self.detector.detect(view.image, roi)
+            found = detector.detect(view.image, roi)
             if len(found):
                 break
         if len(found) == 0:
             return Rejection(
                 request.name, "no button-shaped pattern in the indicated area", {"roi_px": roi.tolist()}
             )
-        order = np.argsort(np.hypot(found.centres_xy[:, 0] - u[0], found.centres_xy[:, 1] - v[0]))
+        order = np.argsort(np.hypot(found.centres_xy[:, 0] - u0, found.centres_xy[:, 1] - v0))
         pose = robot.pose_estimate()
         T_E_robot = compose(inverse(T_map_E), pose)
+        lo, hi = size_range
         offered = 0
+        wrong_size = 0
         for k in order[: self.max_candidates]:
             loc = locate_button(view, found.boxes_xyxy[k], angles, ranges, float(found.scores[k]))
             if loc is None:
+                continue
+            if not lo * (1 - self.size_margin) <= loc.size_m <= hi * (1 + self.size_margin):
+                wrong_size += 1
                 continue
             offered += 1
             xyz_E = np.concatenate(
@@ -1053,10 +1404,17 @@ class ButtonByPointing:
                         "frame": "elevator",
                         "shape": found.kinds[k],
                         "image_shape": list(view.image.shape),
+                        "view_yaw_rad": float(view.yaw_rad),
+                        "size_m": round(loc.size_m, 4),
                     },
                 )
             )
             if not reply.yes:
+                if reply.pixel_uv is not None:
+                    cu, cv_ = (float(c) for c in reply.pixel_uv)
+                    if not (0 <= cu < view.camera.width_px and 0 <= cv_ < view.camera.height_px):
+                        return Rejection(request.name, "the corrected click is outside the camera image")
+                    return (cu, cv_), offered
                 continue
             normal_E = float(wrap_angle(loc.normal_rad + T_E_robot[2]))
             template = extract_template(view.image, loc.box_px)
@@ -1084,6 +1442,12 @@ class ButtonByPointing:
                 ),
             )
         if offered == 0:
+            if wrong_size:
+                return Rejection(
+                    request.name,
+                    f"{wrong_size} button-shaped pattern(s), none of the model's size "
+                    f"({lo * 100:.0f}-{hi * 100:.0f} cm)",
+                )
             return Rejection(
                 request.name, "button-shaped patterns found but none could be placed with the laser"
             )
@@ -1186,6 +1550,39 @@ def _template_score(image: NDArray[np.uint8], template: NDArray[np.uint8], box: 
     return float((a * b).sum() / den) if den > 0 else 0.0
 
 
+@dataclass
+class QuantityByAsking:
+    """``quantity``: a number the model asks for (a distance, a time), with its unit and range from the
+    piece's params (``unit``, ``min``, ``max``, optional ``prompt``); out of range or not a number is a
+    rejection naming the range (the engine re-asks)."""
+
+    kind: str = QUANTITY
+    asks_user: bool = True
+
+    def teach(self, request: TeachingRequest, context: TeachingContext) -> TeachResult:
+        params = request.params
+        unit = str(params.get("unit", ""))
+        lo = float(params.get("min", -np.inf))
+        hi = float(params.get("max", np.inf))
+        prompt = str(params.get("prompt") or f"Please give {request.name.replace('_', ' ')} [{unit}].")
+        if request.previous_rejection:
+            prompt = f"{request.previous_rejection}. " + prompt
+        answer = context.ask(
+            Query(NUMBER, request.name, prompt, {"unit": unit, "min": lo, "max": hi})
+        )
+        value = answer.number
+        if value is None or not np.isfinite(float(value)):
+            return Rejection(request.name, "the answer is not a number")
+        if not lo <= float(value) <= hi:
+            return Rejection(request.name, f"{value:g} {unit} is outside {lo:g}-{hi:g} {unit}")
+        return TaughtPiece(
+            request.name,
+            self.kind,
+            {"value": float(value), "unit": unit},
+            Provenance(utc_now(), "asked", {"min": lo, "max": hi}, 1.0),
+        )
+
+
 def sensing_procedures(
     omni_camera: OmniCamera,
     *,
@@ -1193,7 +1590,8 @@ def sensing_procedures(
     device_height_m: float = 1.0,
     fov_rad: float = float(np.deg2rad(180.0)),
 ) -> dict[str, Any]:
-    """The four sensor-based procedures keyed by kind, ready for a ``ProcedureRegistry``."""
+    """The sensor-based procedures keyed by kind, ready for a ``ProcedureRegistry`` (and the number asked
+    for a ``quantity``)."""
     planner = FreeSpacePlanner(radius_m=radius_m, fov_rad=fov_rad)
     tracker = LedTracker(camera=omni_camera, device_height_m=device_height_m)
     return {
@@ -1201,4 +1599,5 @@ def sensing_procedures(
         ELEVATOR_POSE: ElevatorByPointing(),
         BUTTON_POSE_AND_VIEW: ButtonByPointing(kind=BUTTON_POSE_AND_VIEW),
         PANEL_POSE_AND_VIEW: ButtonByPointing(kind=PANEL_POSE_AND_VIEW, standoff_m=0.0),  # no room in the car
+        QUANTITY: QuantityByAsking(),
     }

@@ -2,11 +2,13 @@
 "the robot repeatedly detects the device ... by using a simple color-based detection algorithm, and
 calculates its relative position in the robot coordinates").
 
-Colour rule (HSV, OpenCV's hue in [0, 180)): hue within ``hue_tolerance`` of red (0/180), saturation and
-value above their thresholds. The largest connected red blob (at least ``min_pixels``) is the device;
-its column gives the bearing (circular mean, so a blob across the panorama's seam works), and its row the
-elevation ``e``; with the camera at ``camera.height_m`` and the device held at ``device_height_m`` the
-horizontal range is ``(device_height_m - camera.height_m) / tan(e)`` (valid while ``e != 0``).
+Colour rule (HSV, OpenCV's hue in [0, 180)): hue within ``hue_tolerance`` of red (0/180), or, when the task
+model's LED object model gives one, inside ``hue_range_deg`` (degrees in [0, 360), wrapping through 0 when
+low > high, e.g. ``(345, 15)``); saturation and value above their thresholds. The largest connected red blob
+(at least ``min_pixels``) is the device; its column gives the bearing (circular mean, so a blob across the
+panorama's seam works), and its row the elevation ``e``; with the camera at ``camera.height_m`` and the
+device held at ``device_height_m`` the horizontal range is ``(device_height_m - camera.height_m) / tan(e)``
+(valid while ``e != 0``).
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ class LedTracker:
     camera: OmniCamera
     device_height_m: float = 1.0
     hue_tolerance: int = 10
+    hue_range_deg: tuple[float, float] | None = None
     min_saturation: int = 120
     min_value: int = 120
     min_pixels: int = 1
@@ -66,6 +69,12 @@ class LedTracker:
         check_positive("device_height_m", self.device_height_m)
         if not 0 < self.hue_tolerance < 90:
             raise ConfigError(f"hue_tolerance ({self.hue_tolerance!r}) must be in (0, 90)")
+        if self.hue_range_deg is not None:
+            lo, hi = self.hue_range_deg
+            if not (0.0 <= lo < 360.0 and 0.0 <= hi <= 360.0) or lo == hi:
+                raise ConfigError(f"hue_range_deg ({self.hue_range_deg!r}) must be (low, high) in [0, 360)")
+        if not 0 <= self.min_saturation <= 255:
+            raise ConfigError(f"min_saturation ({self.min_saturation!r}) must be in [0, 255]")
         if self.min_pixels < 1:
             raise ConfigError(f"min_pixels ({self.min_pixels!r}) must be >= 1")
 
@@ -75,9 +84,14 @@ class LedTracker:
         if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
             raise ConfigError(f"omni image must be BGR uint8 (H, W, 3), got {img.dtype} {img.shape}")
         hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
-        h, s, v = hsv[..., 0].astype(int), hsv[..., 1], hsv[..., 2]
-        red = (h <= self.hue_tolerance) | (h >= 180 - self.hue_tolerance)
-        return red & (s >= self.min_saturation) & (v >= self.min_value)
+        h, s, v = hsv[..., 0].astype(float) * 2.0, hsv[..., 1], hsv[..., 2]  # hue in degrees
+        if self.hue_range_deg is None:
+            tol = 2.0 * self.hue_tolerance
+            hue_ok = (h <= tol) | (h >= 360.0 - tol)
+        else:
+            lo, hi = self.hue_range_deg
+            hue_ok = (h >= lo) & (h <= hi) if lo < hi else (h >= lo) | (h <= hi)
+        return hue_ok & (s >= self.min_saturation) & (v >= self.min_value)
 
     def detect(self, image: ArrayLike) -> LedDetection | NoLed:
         img = np.asarray(image)

@@ -60,7 +60,7 @@ fragments:
         - name: wait_door_open
           primitive: sensing_skill
           action: wait_door_open
-          needs: {elevator: "{elevator}", door: elevator_model}
+          needs: {elevator: "{elevator}", door: elevator_model, display: floor_display_model}
           params: {floor: "{floor}"}
         - name: "{action}"
           primitive: guarded_movement
@@ -75,3 +75,4 @@ knowledge:
   elevator_model: {kind: model, from_model: objects.elevator}
   button_model: {kind: model, from_model: objects.call_button}
   panel_button_model: {kind: model, from_model: objects.panel_button}
+  floor_display_model: {kind: model, from_model: objects.floor_display}

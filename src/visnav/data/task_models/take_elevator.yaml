@@ -31,8 +31,13 @@ objects:
     geometric: {shapes: [circle, rect], size_m: [0.02, 0.06], height_m: [0.8, 1.5]}
     photometric: {lit: bright, unlit: dark}
   led_device:
-    description: The teaching device the user holds while guiding (paper Fig. 5).
-    photometric: {color: red, hue_deg: [0, 15], min_saturation: 0.6}
+    description: The teaching device the user holds while guiding (paper Fig. 5) and holds up to point.
+    photometric: {color: red, hue_deg: [345, 15], min_saturation: 0.6}
+  floor_display:
+    description: >
+      The car's floor display, one seven-segment digit on the car's front wall beside the door (+y side
+      of the elevator frame), read by the camera to check the arrival.
+    geometric: {height_m: 1.5, offset_from_gap_m: 0.075, digit_height_m: 0.09, search_m: 0.12}
 
 knowledge:
   elevator_f1:
