@@ -14,7 +14,7 @@ RANK = {
     "errors": 0, "io": 0, "runs": 0, "geometry": 1, "trajectory": 2, "sensors": 2, "estimation": 3,
     "maps": 4, "vision": 4, "sim": 5, "datasets": 5, "eval": 6,
     "slam": 7, "localization": 7, "teaching": 7, "attention": 7,
-    "pipelines": 8, "commands": 9, "cli": 9, "__main__": 10, "__init__": 0,
+    "pipelines": 8, "console": 8.5, "commands": 9, "cli": 9, "__main__": 10, "__init__": 0,
 }
 ALGORITHMS = {"estimation", "maps", "vision", "slam", "localization", "teaching", "attention"}
 

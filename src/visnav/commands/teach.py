@@ -1,4 +1,5 @@
-"""`visnav teach elevator`: task-model-based interactive teaching in the simulated building."""
+"""`visnav teach elevator`: task-model-based interactive teaching in the simulated building;
+`visnav teach serve`: the same, taught by a person in a web browser (the teaching console)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import typer
 
 from visnav.commands.common import OutOption, OverwriteOption, SeedOption, command_run, print_summary, stages
 
-TASKS = ("elevator",)
+TASKS = ("elevator", "serve")
 
 
 def register(app: typer.Typer, eval_app: typer.Typer) -> None:
@@ -17,9 +18,15 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
 
     @app.command()
     def teach(
-        task: Annotated[str, typer.Argument(help="The task to teach: 'elevator' (take an elevator).")],
+        task: Annotated[
+            str,
+            typer.Argument(
+                help="'elevator' (teach the take-an-elevator task) or 'serve' (teach it in a web browser: "
+                "the teaching console)."
+            ),
+        ],
         world: Annotated[
-            str, typer.Option(help="Simulated building: 'office' or 'random' (seeded).")
+            str, typer.Option(help="Simulated building: 'office', 'small' or 'random' (seeded).")
         ] = "office",
         answers: Annotated[
             Path | None, typer.Option(help="Scripted-answers file (YAML); default: the simulated user.")
@@ -58,6 +65,33 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             typer.Option("--detection-worlds", min=0, help="Random buildings for the detection figures."),
         ] = None,
         jobs: Annotated[int, typer.Option(min=1, help="Trials run in parallel processes.")] = 1,
+        check_arrival: Annotated[
+            bool,
+            typer.Option(
+                "--check-arrival/--no-check-arrival",
+                help="Read the car's floor display before getting off (the paper does not check).",
+            ),
+        ] = True,
+        reopen_probability: Annotated[
+            float | None,
+            typer.Option(
+                "--reopen-probability",
+                min=0.0,
+                max=1.0,
+                help="Chance that the door opens once more at the departure floor after the floor button "
+                "was pushed (default: 0.2 with --trials, else 0).",
+            ),
+        ] = None,
+        port: Annotated[
+            int, typer.Option(min=0, max=65535, help="serve: the port (0: any free one).")
+        ] = 8765,
+        host: Annotated[
+            str, typer.Option(help="serve: the address to listen on (default loopback; the token is "
+                              "required on any address).")
+        ] = "127.0.0.1",
+        speed: Annotated[
+            float, typer.Option(min=0.01, help="serve: simulated seconds per wall-clock second.")
+        ] = 1.0,
         seed: SeedOption = 0,
         out: OutOption = None,
         overwrite: OverwriteOption = False,
@@ -83,10 +117,14 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             require_file(import_bundle, "knowledge bundle (JSON)", "--import")
         if db is not None and db.is_dir():
             raise ConfigError(f"--db {db}: is a folder, expected an SQLite file (it is created if missing)")
+        if task == "serve":
+            _serve(world, strategy, db, seed, model, port, host, speed, out, overwrite)
+            return
         config = {
             "task": task, "world": world, "answers": answers, "interactive": interactive,
             "strategy": strategy, "db": db, "model": model, "trials": trials, "import": import_bundle,
             "pointing_error_m": pointing_error, "detection_worlds": detection_worlds, "jobs": jobs,
+            "check_arrival": check_arrival, "reopen_probability": reopen_probability,
         }
         if plan:
             from visnav.pipelines.teach import scope_for
@@ -110,6 +148,8 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
                     model=model,
                     detection_worlds=detection_worlds,
                     jobs=jobs,
+                    check_arrival=check_arrival,
+                    reopen_probability=0.2 if reopen_probability is None else reopen_probability,
                     on_stage=on_stage,
                 )
             ttg = metrics["time_to_goal_s"]
@@ -122,6 +162,8 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
                     "queries asked / expected": f"{metrics['queries_asked']} / {metrics['queries_expected']}",
                     "re-asks": metrics["re_asks"],
                     "second-run queries": metrics["second_run_queries"],
+                    "floor-reading error rate": metrics["floor_reading_error_rate"],
+                    "pointing error, median [m]": metrics["pointing_error_m"]["median"],
                     "failures": len(metrics["failures"]),
                 },
             )
@@ -153,6 +195,8 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
                 model=model,
                 pointing_error_m=pointing_error,
                 detection_worlds=10 if detection_worlds is None else detection_worlds,
+                check_arrival=check_arrival,
+                reopen_probability=0.0 if reopen_probability is None else reopen_probability,
                 on_stage=on_stage,
             )
         print_summary(
@@ -166,6 +210,44 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
                 **({"failure": metrics["failure"]} if metrics["failure"] else {}),
             },
         )
+
+
+def _serve(
+    world: str,
+    strategy: str,
+    db: Path | None,
+    seed: int,
+    model: str,
+    port: int,
+    host: str,
+    speed: float,
+    out: Path | None,
+    overwrite: bool,
+) -> None:
+    """``visnav teach serve``: the console until Ctrl-C; its run folder keeps the dialogue and the figures
+    (question-to-robot times), the store (``--db``, default ``runs/teach-serve-<world>.sqlite``) lives on."""
+    from visnav.commands.common import check_out
+    from visnav.console.server import serve
+    from visnav.console.session import ConsoleSession
+    from visnav.io import atomic_write_text, save_json
+
+    name = f"teach-serve-{world}"
+    check_out(out, name, overwrite)
+    db_path = db if db is not None else Path("runs") / f"{name}.sqlite"
+    session = ConsoleSession(world=world, db=db_path, strategy=strategy, seed=seed, speed=speed, model=model)
+    config = {"world": world, "strategy": strategy, "db": db_path, "model": model, "port": port,
+              "host": host, "speed": speed}
+    with command_run(out, name, overwrite=overwrite, seed=seed, config=config) as folder:
+        try:
+            serve(session, host=host, port=port)
+        finally:
+            atomic_write_text(folder / "transcript.txt", session.transcript.to_text())
+            latency = session.latency()
+            figures = {k: v for k, v in latency.items() if k != "rows"}
+            save_json(
+                folder / "metrics.json",
+                {"latency_ms": figures, "questions": latency["rows"], "runs": session.runs},
+            )
 
 
 def _import(path: Path, db: Path, scope: str) -> None:

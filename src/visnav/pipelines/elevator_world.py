@@ -769,6 +769,8 @@ class BuildingExecutor:
         inside = self._inside_estimate()
         if inside:
             self._relocalize_in_car()
+            if floor:
+                self._to_display_view()
             turn_to(self.robot, float(wrap_angle(self._E[2] + np.pi)))
         t0 = self.robot.time_s
         read: int | None = None
@@ -797,6 +799,24 @@ class BuildingExecutor:
                 )
             self.robot.wait(0.5)
         return Outcome(False, f"the door did not open within {timeout_s:.0f} s")
+
+    def _to_display_view(self) -> None:
+        """Back off on the car's axis until the floor display is inside the camera's vertical view (a robot
+        that pushed the panel button stands too close to the front wall to see it)."""
+        ev = self.elevator_value or {}
+        recess = float(ev.get("recess_m", 0.15))
+        cam = self.sim.camera
+        top = self.display_model.height_m + 0.5 * self.display_model.digit_height_m + 0.05
+        tan_half = (cam.height_px / 2) / cam.f_px
+        dist = max((top - cam.height_m) / tan_half + 0.1, 0.6)
+        here = compose(inverse(self._E), self.robot.pose_estimate())
+        if here[0] - recess >= dist and abs(here[1]) < 0.3:
+            return
+        back = getattr(self, "_car_back_x", recess + 1.4)
+        x = min(recess + dist, back - self.robot.radius_m - 0.1)
+        target = compose(self._E, np.array([x, 0.0, np.pi]))
+        go_to_pose(self.robot, target, self.planner, tol_m=0.08, max_time_s=20.0)
+        self._relocalize_in_car()
 
     def _read_floor(self) -> int | None:
         """Read the car's floor display from the camera; each reading is logged with what the display

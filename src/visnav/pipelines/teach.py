@@ -35,7 +35,7 @@ from visnav.teaching.store import KnowledgeStore, save_bundle
 if TYPE_CHECKING:
     from visnav.maps.elevator_fit import ElevatorFit
 
-WORLDS = ("office", "random")
+WORLDS = ("office", "random", "small")
 GOAL_TOLERANCE_M = 1.0
 
 
@@ -209,18 +209,64 @@ def build_world(
     *,
     pointing_error_m: float = 0.1,
     wrong_answers: Mapping[str, list[str]] | None = None,
+    check_arrival: bool = True,
+    reopen_probability: float = 0.0,
 ) -> Any:
-    """The simulated building ``world`` (``office`` or ``random``) with its robot, user and executor."""
+    """The simulated building ``world`` (``office``, ``small`` or ``random``) with its robot, user and
+    executor (``check_arrival``, ``reopen_probability``: see
+    :func:`~visnav.pipelines.elevator_world.make_world`)."""
     from visnav.pipelines.elevator_world import make_world
-    from visnav.sim.building import office_building, random_building
+    from visnav.sim.building import office_building, random_building, small_building
 
     if world == "office":
         building = office_building()
+    elif world == "small":
+        building = small_building()
     elif world == "random":
         building = random_building(rng)
     else:
         raise ConfigError(f"--world ({world!r}) must be one of: {', '.join(WORLDS)}")
-    return make_world(building, rng, pointing_error_m=pointing_error_m, wrong_answers=wrong_answers)
+    if not 0.0 <= reopen_probability <= 1.0:
+        raise ConfigError(f"--reopen-probability ({reopen_probability!r}) must be in [0, 1]")
+    return make_world(
+        building,
+        rng,
+        pointing_error_m=pointing_error_m,
+        wrong_answers=wrong_answers,
+        check_arrival=check_arrival,
+        reopen_probability=reopen_probability,
+    )
+
+
+def sensing_figures(world: Any) -> dict[str, Any]:
+    """What the robot sensed against the truth: its floor-display readings (each compared with what the
+    display showed; a wrong or unreadable reading is an error) and the error of every pointing gesture
+    it perceived [m]."""
+    readings = list(world.executor.floor_readings)
+    wrong = sum(1 for r in readings if r["read"] is not None and r["read"] != r["shown"])
+    unreadable = sum(1 for r in readings if r["read"] is None)
+    return {
+        "floor_readings": len(readings),
+        "floor_readings_wrong": wrong,
+        "floor_readings_unreadable": unreadable,
+        "pointing_errors_m": [round(e, 4) for e in world.user.pointing_errors_m],
+    }
+
+
+def _error_stats(errors: list[float]) -> dict[str, Any]:
+    e = np.asarray(errors, dtype=float)
+    if e.size == 0:
+        return {"n": 0, "median": None, "p95": None, "max": None}
+    return {
+        "n": int(e.size),
+        "median": float(np.median(e)),
+        "p95": float(np.percentile(e, 95)),
+        "max": float(e.max()),
+    }
+
+
+def _reading_rate(wrong: int, unreadable: int, n: int) -> float | None:
+    return (wrong + unreadable) / n if n else None
 
 
 def run_session(
@@ -387,6 +433,8 @@ def teach_elevator(
     model: str | Path = "take_elevator",
     pointing_error_m: float = 0.1,
     detection_worlds: int = 10,
+    check_arrival: bool = True,
+    reopen_probability: float = 0.0,
     on_stage: StageCallback = ignore_stage,
 ) -> dict[str, Any]:
     """Teach the take-an-elevator task in ``world`` and run it again with the stored knowledge.
@@ -402,7 +450,13 @@ def teach_elevator(
     task = load_task_model(model)
     rng = np.random.default_rng(seed)
     on_stage(f"building the simulated {world}")
-    w = build_world(world, rng, pointing_error_m=pointing_error_m)
+    w = build_world(
+        world,
+        rng,
+        pointing_error_m=pointing_error_m,
+        check_arrival=check_arrival,
+        reopen_probability=reopen_probability,
+    )
     scope = scope_for(world, seed)
     user: User | None = None
     if answers is not None:
@@ -455,6 +509,19 @@ def session_metrics(session: SessionResult, **info: Any) -> dict[str, Any]:
         },
         "time_to_goal_s": second.time_to_goal_s,
         "wall_time_s": session.wall_time_s,
+        **_sensing_metrics(sensing_figures(session.world)),
+    }
+
+
+def _sensing_metrics(f: Mapping[str, Any]) -> dict[str, Any]:
+    return {
+        "floor_readings": f["floor_readings"],
+        "floor_readings_wrong": f["floor_readings_wrong"],
+        "floor_readings_unreadable": f["floor_readings_unreadable"],
+        "floor_reading_error_rate": _reading_rate(
+            f["floor_readings_wrong"], f["floor_readings_unreadable"], f["floor_readings"]
+        ),
+        "pointing_error_m": _error_stats(list(f["pointing_errors_m"])),
     }
 
 
@@ -533,13 +600,21 @@ def run_trial(
     pointing_error_range_m: tuple[float, float] = (0.05, 0.2),
     model: str | Path = "take_elevator",
     max_attempts: int = 3,
+    check_arrival: bool = True,
+    reopen_probability: float = 0.2,
 ) -> dict[str, Any]:
     """Trial ``k``: a random building and pointing error drawn from ``default_rng([seed, k])``, taught by
     the simulated user, run twice. Returns one row of ``trials.json``."""
     task = load_task_model(model)
     rng = np.random.default_rng([seed, k])
     pointing = float(rng.uniform(*pointing_error_range_m))
-    w = build_world("random", rng, pointing_error_m=pointing)
+    w = build_world(
+        "random",
+        rng,
+        pointing_error_m=pointing,
+        check_arrival=check_arrival,
+        reopen_probability=reopen_probability,
+    )
     b = w.building
     try:
         session = run_session(w, task, strategy=strategy, scope=f"trial-{k}", max_attempts=max_attempts)
@@ -566,6 +641,7 @@ def run_trial(
         },
         "first_failures": session.first.failures,
         "second_failures": session.second.failures,
+        **sensing_figures(w),
     }
 
 
@@ -589,6 +665,10 @@ def _crashed_row(k: int, pointing: float, building: Any, exc: BaseException, exp
         "building": {"T_world_E": building.T_world_E.tolist()},
         "first_failures": [],
         "second_failures": [],
+        "floor_readings": 0,
+        "floor_readings_wrong": 0,
+        "floor_readings_unreadable": 0,
+        "pointing_errors_m": [],
     }
 
 
@@ -603,6 +683,8 @@ def run_trials(
     detection_worlds: int | None = None,
     max_attempts: int = 3,
     jobs: int = 1,
+    check_arrival: bool = True,
+    reopen_probability: float = 0.2,
     on_stage: StageCallback = ignore_stage,
 ) -> dict[str, Any]:
     """``n_trials`` randomised buildings (:func:`run_trial`), ``jobs`` processes at a time.
@@ -625,7 +707,11 @@ def run_trials(
         "pointing_error_range_m": pointing_error_range_m,
         "model": model,
         "max_attempts": max_attempts,
+        "check_arrival": check_arrival,
+        "reopen_probability": reopen_probability,
     }
+    if not 0.0 <= reopen_probability <= 1.0:
+        raise ConfigError(f"--reopen-probability ({reopen_probability!r}) must be in [0, 1]")
     rows: list[dict[str, Any]] = []
     if jobs == 1:
         for k in range(n_trials):
@@ -643,7 +729,13 @@ def run_trials(
     on_stage("measuring elevator and button detection")
     n_det = n_trials if detection_worlds is None else detection_worlds
     det_rng = np.random.default_rng([seed, 10_000])
-    metrics = trials_metrics(rows, seed=seed, strategy=strategy)
+    metrics = trials_metrics(
+        rows,
+        seed=seed,
+        strategy=strategy,
+        check_arrival=check_arrival,
+        reopen_probability=reopen_probability,
+    )
     metrics["elevator_detection"] = _short(evaluate_elevator_detection(n_det, det_rng)) if n_det else {}
     metrics["button_detection"] = _short(evaluate_button_detection(n_det, det_rng)) if n_det else {}
     on_stage("writing the run folder")
@@ -674,6 +766,14 @@ def trials_metrics(rows: list[dict[str, Any]], **info: Any) -> dict[str, Any]:
         "second_run_queries": int(sum(r["second_run_queries"] for r in rows)),
         "failures": [{"trial": r["trial"], "reason": r["failure"]} for r in rows if not r["success"]],
         "wall_time_s": float(sum(r["wall_time_s"] for r in rows)),
+        **_sensing_metrics(
+            {
+                "floor_readings": sum(r.get("floor_readings", 0) for r in rows),
+                "floor_readings_wrong": sum(r.get("floor_readings_wrong", 0) for r in rows),
+                "floor_readings_unreadable": sum(r.get("floor_readings_unreadable", 0) for r in rows),
+                "pointing_errors_m": [e for r in rows for e in r.get("pointing_errors_m", [])],
+            }
+        ),
     }
 
 
@@ -689,6 +789,7 @@ def add_trials_section(report: Report, metrics: Mapping[str, Any], rows: list[di
     )
     flat = {k: v for k, v in metrics.items() if not isinstance(v, list | dict)}
     flat.update({f"time_to_goal_s.{k}": v for k, v in metrics["time_to_goal_s"].items()})
+    flat.update({f"pointing_error_m.{k}": v for k, v in metrics["pointing_error_m"].items()})
     report.add_metrics(flat)
     if metrics["failures"]:
         report.add_table(["trial", "why it failed"], [(f["trial"], f["reason"]) for f in metrics["failures"]])

@@ -324,8 +324,45 @@ def render_omni(
         return img
     d = np.asarray(person.xy, dtype=float) - T_world_robot[:2]
     rp = float(np.hypot(*d))
-    if rp < 0.3:
+    cols_per_rad = camera.width_px / (2 * np.pi)
+    cc = np.arange(camera.width_px)
+    rows = np.arange(camera.height_px)[:, None]
+
+    def col_dist(bearing_rad: float) -> NDArray[np.float64]:
+        col = camera.column_of(bearing_rad)
+        return np.abs((cc - col + camera.width_px / 2) % camera.width_px - camera.width_px / 2)
+
+    def occluded(xy: FloatArray, r: float) -> bool:
+        b = float(np.arctan2(xy[1] - T_world_robot[1], xy[0] - T_world_robot[0]))
+        return float(ray_segment_intersection(T_world_robot[:2], b, walls)[0]) < r - 0.1
+
+    if rp >= 0.3 and not occluded(person.xy, rp):
+        bearing = float(np.arctan2(d[1], d[0]) - T_world_robot[2])
+        dcol = col_dist(bearing)
+        half_w = max(np.arctan2(0.2, rp) * cols_per_rad, 1.0)
+        top = camera.row_of(np.arctan2(1.7 - camera.height_m, rp))
+        bottom = camera.row_of(np.arctan2(-camera.height_m, rp))
+        body = (dcol[None, :] <= half_w) & (rows >= top) & (rows <= bottom)
+        img[body] = (120, 60, 40)  # dark blue clothes (BGR)
+    if not person.device_visible:
         return img
+    if person.device_xyz is not None:  # held up to point: the device's own bearing, range and height
+        dev = np.asarray(person.device_xyz, dtype=float)
+        dx = dev[:2] - T_world_robot[:2]
+        r_led, z_led = float(np.hypot(*dx)), float(dev[2])
+        if r_led < 0.15 or occluded(dev[:2], r_led):
+            return img
+        dcol = col_dist(float(np.arctan2(dx[1], dx[0]) - T_world_robot[2]))
+    else:
+        if rp < 0.3 or occluded(person.xy, rp):
+            return img
+        r_led, z_led = rp, LED_HEIGHT_M
+        dcol = col_dist(float(np.arctan2(d[1], d[0]) - T_world_robot[2]))
+    led_row = camera.row_of(np.arctan2(z_led - camera.height_m, r_led))
+    led_half = max(np.arctan2(0.05, r_led) * cols_per_rad, 0.8)
+    led = (dcol[None, :] <= led_half) & (np.abs(rows - led_row) <= max(led_half, 0.8))
+    img[led] = (30, 30, 240)
+    return img
     bearing = float(np.arctan2(d[1], d[0]) - T_world_robot[2])
     wall_at = float(ray_segment_intersection(T_world_robot[:2], bearing + T_world_robot[2], walls)[0])
     if wall_at < rp - 0.1:

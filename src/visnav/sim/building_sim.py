@@ -12,6 +12,7 @@ only when the fingertip lands within ``tolerance_m`` of the button centre (and w
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -125,10 +126,13 @@ class BuildingSim:
     # so that the door opens once more before the car leaves (what a robot that does not read the floor
     # display takes for its arrival)
     reopen_probability: float = 0.0
+    # called after every simulation step (a live view paces and draws the simulation here)
+    on_tick: Callable[[], None] | None = None
 
     def __post_init__(self) -> None:
         self.car = ElevatorCar(self.building.config)
         self.t_s = 0.0
+        self.last_image: NDArray[np.uint8] | None = None
         self.reset(1)
 
     # -------------------------------------------------------------------------------------- state
@@ -249,6 +253,7 @@ class BuildingSim:
         view, shown, boxes = self.render_view(yaw_rad)
         self.last_view = (shown, boxes)
         self.last_yaw_rad = float(yaw_rad)
+        self.last_image = view.image
         return view, shown, boxes
 
     # ------------------------------------------------------------------------------------ actions
@@ -275,6 +280,8 @@ class BuildingSim:
             self.floor = self.car.floor
         if self.person is not None:
             self.person.step(dt, self.pose[:2])
+        if self.on_tick is not None:
+            self.on_tick()
 
     def drive(self, v_mps: float, omega_radps: float, dt_s: float) -> bool:
         """Drive with constant body speeds for ``dt_s``; stops (False) when the move would collide."""
