@@ -442,18 +442,19 @@ def test_the_page_shows_a_rejected_answer_in_one_line(browser, idle_server):
 
 
 def test_two_tabs_see_one_question_and_the_second_answer_is_refused(browser, tmp_path):
-    server = InProcessServer(tmp_path / "k.sqlite", speed=20.0)
+    """Two tabs show the same question; tab A answers it (walking the guide with the keyboard), tab B's
+    late answer to it is a 409, and both tabs see the guide move under tab A's arrow keys."""
+    server = InProcessServer(tmp_path / "k.sqlite", speed=1.0)  # keyboard walking is done in real time
     a, b = browser.new_page(), browser.new_page()
     try:
         a.goto(server.url)
         b.goto(server.url)
         qa, qb = wait_question(a, "guide"), wait_question(b, "guide")
         assert qa["id"] == qb["id"] and qa["piece"] == "route_to_hall"
-        a.click("#walk-keyboard")  # tab A answers: the guide is walked with the keyboard
+        a.click("#walk-keyboard")
         b.wait_for_function(
             f"() => !window.visnav.state().question || window.visnav.state().question.id !== {qb['id']}"
         )
-        # tab B still shows its old buttons until the next frame; an answer from it now is refused
         r = b.evaluate(
             f"""async () => {{
                 const t = document.querySelector('meta[name=visnav-token]').content;
@@ -464,16 +465,17 @@ def test_two_tabs_see_one_question_and_the_second_answer_is_refused(browser, tmp
             }}"""
         )
         assert r[0] == 409, r
-        # both tabs see the guide walked by tab A's arrow keys
-        for _ in range(3):
-            a.keyboard.press("ArrowUp")
-        deadline = time.time() + 20
-        while time.time() < deadline and (server.session.world.sim.person is None):
-            time.sleep(0.1)
-        b.wait_for_function("() => window.visnav.state().person !== null", timeout=20_000)
-        assert (
-            a.evaluate("() => window.visnav.frames()") > 3 and b.evaluate("() => window.visnav.frames()") > 3
+        assert any(
+            w in r[1] for w in ("already been answered", "not the one waiting", "no question is waiting")
         )
+        b.wait_for_function("() => window.visnav.state().person !== null", timeout=20_000)
+        p0 = b.evaluate("() => window.visnav.state().person")
+        for _ in range(3):
+            a.keyboard.press("ArrowUp")  # the map's +y
+            time.sleep(0.2)
+        b.wait_for_function(f"() => window.visnav.state().person[1] > {p0[1] + 0.5}", timeout=20_000)
+        p1 = b.evaluate("() => window.visnav.state().person")
+        assert abs(p1[0] - p0[0]) < 0.05
     finally:
         a.close()
         b.close()
@@ -492,7 +494,7 @@ def test_live_updates_arrive_at_least_five_times_a_second_while_the_robot_moves(
         page.wait_for_function("() => window.visnav.state().person !== null", timeout=20_000)
         n0, t0 = page.evaluate("() => window.visnav.frames()"), time.monotonic()
         p0 = page.evaluate("() => window.visnav.state().robot.pose")
-        time.sleep(3.0)
+        time.sleep(5.0)
         n1, t1 = page.evaluate("() => window.visnav.frames()"), time.monotonic()
         p1 = page.evaluate("() => window.visnav.state().robot.pose")
     finally:
