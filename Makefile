@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench evaluate lint lock clean
+.PHONY: demo test bench evaluate lint lock clean chromium
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -15,7 +15,19 @@ $(STAMP): pyproject.toml constraints.txt
 demo: $(STAMP)
 	$(BIN)/visnav demo --out runs/demo
 
-test: $(STAMP)
+# The console's browser tests drive Debian's chromium through Playwright (its own browser download cannot
+# work here): installed as root where it is missing, else a clear message.
+chromium:
+	@if [ -x /usr/bin/chromium ]; then :; \
+	elif [ "$$(id -u)" = "0" ]; then \
+	  echo "installing Debian's chromium for the console's browser tests"; \
+	  (apt-get install -y -q chromium || (apt-get update -q && apt-get install -y -q chromium)) >/dev/null; \
+	else \
+	  echo "make: /usr/bin/chromium is missing: run 'sudo apt-get install -y chromium' (the console tests need it)"; \
+	  exit 1; \
+	fi
+
+test: $(STAMP) chromium
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/python -m pytest -q
 

@@ -769,16 +769,16 @@ class BuildingExecutor:
         inside = self._inside_estimate()
         if inside:
             self._relocalize_in_car()
-            if floor:
+            if floor and self.check_arrival:
                 self._to_display_view()
             turn_to(self.robot, float(wrap_angle(self._E[2] + np.pi)))
         t0 = self.robot.time_s
         read: int | None = None
         while self.robot.time_s - t0 < timeout_s:
             is_open, info, pts_E = self._door_state()
-            if is_open and inside and floor:
+            if is_open and inside and floor and self.check_arrival:
                 read = self._read_floor()
-                if self.check_arrival and read != floor:
+                if read != floor:
                     self.robot.wait(0.5)  # not (known to be) the floor: stay on
                     continue
             if is_open:

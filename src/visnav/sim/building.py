@@ -188,6 +188,7 @@ class ElevatorCar:
     open_at: float = np.inf
     close_at: float = np.inf
     trip: tuple[float, int] | None = None  # (arrival time, destination floor)
+    pending_trip: tuple[float, int] | None = None  # (departure time, destination) after a reopening
     log: list[tuple[float, str]] = field(default_factory=list)
 
     def door_open(self, t_s: float) -> bool:
@@ -201,20 +202,27 @@ class ElevatorCar:
         half = 0.5 * abs(dest - self.floor) * self.config.travel_s_per_floor
         return int(dest if t_s >= arrival - half else self.floor)
 
-    def reopen_before_departure(self, t_s: float, hold_s: float = 4.0) -> None:
+    def reopen_before_departure(self, t_s: float, hold_s: float = 10.0) -> None:
         """Someone at the car's floor pushes the call button as the door closes after a car-button push: the
         door opens again at this floor for ``hold_s`` before the car leaves (a disturbance that a robot
         which does not check its arrival takes for the arrival)."""
         if self.trip is None:
             return
-        depart = self.trip[0] - abs(self.trip[1] - self.floor) * self.config.travel_s_per_floor
+        travel = abs(self.trip[1] - self.floor) * self.config.travel_s_per_floor
+        depart = self.trip[0] - travel
         self.open_at, self.close_at = depart + 1.0, depart + 1.0 + hold_s
         self.log.append((depart + 1.0, f"door reopened at floor {self.floor} (a hall call)"))
-        travel = abs(self.trip[1] - self.floor) * self.config.travel_s_per_floor
-        self.trip = (self.close_at + travel, self.trip[1])
+        self.pending_trip = (self.close_at, self.trip[1])  # the trip starts when the door has closed again
+        self.trip = None
 
     def update(self, t_s: float, doorway_occupied: bool = False) -> None:
         """Advance the state to time ``t_s``; an occupied doorway keeps an open door from closing."""
+        if self.pending_trip is not None and t_s >= self.close_at:
+            depart, dest = self.pending_trip
+            travel = abs(dest - self.floor) * self.config.travel_s_per_floor
+            self.trip = (max(depart, self.close_at) + travel, dest)
+            self.pending_trip = None
+            self.open_at = self.close_at = np.inf
         if self.trip is not None and t_s >= self.trip[0]:
             self.floor = self.trip[1]
             self.log.append((self.trip[0], f"arrived at floor {self.floor}"))
@@ -222,6 +230,8 @@ class ElevatorCar:
             self.trip = None
         if doorway_occupied and self.open_at <= t_s < self.close_at and self.close_at <= t_s + 0.5:
             self.close_at = t_s + 2.0  # the door's light curtain holds it open
+            if self.pending_trip is not None:
+                self.pending_trip = (self.close_at, self.pending_trip[1])
             if self.trip is not None:
                 self.trip = (max(self.trip[0], self.close_at + self.config.travel_s_per_floor), self.trip[1])
 
@@ -243,7 +253,7 @@ class ElevatorCar:
         """A car button for ``floor`` was pushed inside the car."""
         self.update(t_s)
         self.log.append((t_s, f"car button {floor}"))
-        if floor == self.floor or self.trip is not None:
+        if floor == self.floor or self.trip is not None or self.pending_trip is not None:
             return
         depart = t_s + self.config.close_after_push_s
         if self.door_open(t_s):

@@ -354,7 +354,7 @@ class BuildingSim:
         elif bt.target_floor is not None and self.inside_car():
             if bt.target_floor != self.car.floor:
                 self.lit.add(name)
-            had_trip = self.car.trip is not None
+            had_trip = self.car.trip is not None or self.car.pending_trip is not None
             self.car.press(self.t_s, bt.target_floor)
             if not had_trip and self.car.trip is not None and self.rng.random() < self.reopen_probability:
                 self.car.reopen_before_departure(self.t_s)

@@ -335,9 +335,12 @@ def read_floor_display(
     gap_width_m: float,
     recess_m: float,
     model: DisplayModel | None = None,
+    *,
+    min_width_px: float = 8.0,
 ) -> FloorReading:
     """Pan the camera to where the display should be (elevator frame, from the model) and read its digit
-    from the pixels (:func:`visnav.vision.floor_display.read_digit`) inside the projected search box."""
+    from the pixels (:func:`visnav.vision.floor_display.read_digit`) inside the projected search box. A
+    digit that would be narrower than ``min_width_px`` in the image (seen too obliquely) is not read."""
     m = model or DisplayModel()
     T = np.asarray(T_robot_E, dtype=float).reshape(3)
     c_E = m.centre_E(gap_width_m, recess_m)
@@ -356,6 +359,9 @@ def read_floor_display(
     digit = [np.array([*(c[:2] + dx * ASPECT * right), c[2] + dz]) for dx in (-hd, hd) for dz in (-hd, hd)]
     du, dv, _ = view.project(np.asarray(digit))
     aspect = float(np.ptp(du) / max(np.ptp(dv), 1e-6))
+    width_px = aspect * float(np.ptp(dv))
+    if width_px < min_width_px:
+        return FloorReading(None, f"the display is seen too obliquely to read ({width_px:.0f} px wide)")
     got = read_digit(view.image, (u.min(), v.min(), u.max(), v.max()), expected_aspect=aspect)
     if isinstance(got, DigitReading):
         return FloorReading(int(got.digit), "", got.box_xyxy)
