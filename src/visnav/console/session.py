@@ -260,6 +260,7 @@ class ConsoleSession:
         self._floor_map: dict[tuple[int, int], int] = {}
         self._thread: threading.Thread | None = None
         self._display_rng = np.random.default_rng([seed, 77])  # the live view's scan noise
+        self._view_cache: tuple[Any, ...] | None = None
         self.world.sim.on_tick = self._on_tick
 
     # ---- lifecycle ---------------------------------------------------------------------------------
@@ -431,12 +432,27 @@ class ConsoleSession:
     def _frame_data(self) -> dict[str, Any]:
         sim, robot = self.world.sim, self.world.robot
         pose = robot.pose_estimate()
-        ranges = sim.scanner.scan(sim.walls(), sim.pose, self._display_rng)  # not the simulation's draws
-        pts = transform_points(pose, scan_to_points(robot.scan_angles_rad, ranges))[::3]
-        for x, y in np.round(pts / 0.1).astype(int):
-            self._floor_map[(int(x), int(y))] = self._floor_map.get((int(x), int(y)), 0) + 1
+        # the images and the scan change only when the simulation has moved on or the camera was panned:
+        # a question asked at the same instant reuses them (it reaches the page a render sooner)
+        key = (round(sim.t_s, 4), round(self.pan_yaw_rad, 6), sim.floor, len(sim.lit))
+        cached = self._view_cache
+        if cached is None or cached[0] != key:
+            ranges = sim.scanner.scan(sim.walls(), sim.pose, self._display_rng)  # not the simulation's draws
+            pts = transform_points(pose, scan_to_points(robot.scan_angles_rad, ranges))[::3]
+            for x, y in np.round(pts / 0.1).astype(int):
+                self._floor_map[(int(x), int(y))] = self._floor_map.get((int(x), int(y)), 0) + 1
+            front, _, _ = sim.render_view(self.pan_yaw_rad, noise=False)
+            size = [front.camera.width_px, front.camera.height_px]
+            cached = (
+                key,
+                np.round(pts, 2).tolist(),
+                _jpeg(front.image),
+                _jpeg(sim.omni_image(noise=False)),
+                size,
+            )
+            self._view_cache = cached
+        _, scan, front_jpeg, omni_jpeg, front_size = cached
         seen = np.array([k for k, n in self._floor_map.items() if n >= 2], dtype=float).reshape(-1, 2) * 0.1
-        front, _, _ = sim.render_view(self.pan_yaw_rad, noise=False)
         q = self.question
         person = sim.person.xy.tolist() if sim.person is not None else None
         return {
@@ -446,13 +462,13 @@ class ConsoleSession:
             "strategy": self.strategy,
             "run": self.run_id,
             "robot": {"pose": [round(float(v), 3) for v in pose], "floor": int(robot.floor)},
-            "scan": np.round(pts, 2).tolist(),
+            "scan": scan,
             "seen": np.round(seen, 1).tolist(),
             "person": person,
-            "front": _jpeg(front.image),
+            "front": front_jpeg,
             "front_yaw": self.pan_yaw_rad,
-            "front_size": [front.camera.width_px, front.camera.height_px],
-            "omni": _jpeg(sim.omni_image(noise=False)),
+            "front_size": front_size,
+            "omni": omni_jpeg,
             "knowledge": self._knowledge_view(),
             "tree": self._tree_view(),
             "network": self._network_view(),
