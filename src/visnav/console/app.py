@@ -133,7 +133,7 @@ def create_app(
                 elif time.monotonic() - beat > 10.0:
                     beat = time.monotonic()
                     yield b": keep-alive\n\n"
-                await asyncio.sleep(0.03)
+                await asyncio.sleep(0.015)
 
         return StreamingResponse(
             stream(), media_type="text/event-stream", headers={"Cache-Control": "no-store"}

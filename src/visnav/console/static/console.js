@@ -302,6 +302,7 @@
   function render(s) {
     state = s;
     frames += 1;
+    renderQuestion(s.question); // first: a new question reaches the person before the rest is redrawn
     const phase = $("phase");
     const shownPhase = s.question ? "asking" : s.phase;
     phase.textContent = shownPhase;
@@ -323,7 +324,6 @@
     renderTree(s.tree);
     renderNetwork(s.network);
     renderTranscript(s.transcript);
-    renderQuestion(s.question);
     if (!s.question || s.question.widget !== "guide") { if (s.phase !== "running") keyboardGuide = false; }
     const sig = s.network.nodes.map((n) => n.name + n.status).join(",");
     if (sig !== storeSignature) { storeSignature = sig; refreshStore(); }
