@@ -1165,6 +1165,28 @@ def _area_in_robot(
     return rel, radius, None
 
 
+def _ask_pointed_area(
+    procedure: Any,
+    request: TeachingRequest,
+    context: TeachingContext,
+    prompt: str,
+    payload: Mapping[str, Any],
+    T_map_E: FloatArray | None,
+) -> tuple[Any, FloatArray, float, float | None]:
+    """Ask where something is and turn the answer into an area (:func:`_area_in_robot`), with the
+    procedure's gesture tracker and pointing observer. Raises :class:`ConfigError` with the reason."""
+    robot: RobotInterface = context.robot
+    answer = context.ask(Query(POINT_AREA, request.name, prompt, dict(payload)))
+    centre, radius, z = _area_in_robot(
+        answer,
+        robot,
+        T_map_E,
+        tracker=_tracker_for(context, robot, procedure.tracker),
+        on_pointed=procedure.on_pointed,
+    )
+    return answer, centre, radius, z
+
+
 def _tracker_for(context: TeachingContext, robot: RobotInterface, tracker: LedTracker | None) -> LedTracker:
     if tracker is not None:
         return tracker
@@ -1187,15 +1209,9 @@ class ElevatorByPointing:
         prompt = "Where is the elevator? Please point at its door."
         if request.previous_rejection:
             prompt = f"I could not find it there ({request.previous_rejection}). " + prompt
-        answer = context.ask(Query(POINT_AREA, request.name, prompt, {"frame": "map", "object": "the door"}))
+        payload = {"frame": "map", "object": "the door"}
         try:
-            centre, radius, _ = _area_in_robot(
-                answer,
-                robot,
-                None,
-                tracker=_tracker_for(context, robot, self.tracker),
-                on_pointed=self.on_pointed,
-            )
+            _, centre, radius, _ = _ask_pointed_area(self, request, context, prompt, payload, None)
         except ConfigError as exc:
             return Rejection(request.name, str(exc))
         model = self.model
@@ -1295,14 +1311,10 @@ class ButtonByPointing:
         prompt = f"Where is {what}? Please point at it."
         if request.previous_rejection:
             prompt = f"{request.previous_rejection}. " + prompt
-        answer = context.ask(Query(POINT_AREA, request.name, prompt, {"frame": "elevator", "object": what}))
+        payload = {"frame": "elevator", "object": what}
         try:
-            centre, radius, pointed_z = _area_in_robot(
-                answer,
-                robot,
-                T_map_E,
-                tracker=_tracker_for(context, robot, self.tracker),
-                on_pointed=self.on_pointed,
+            answer, centre, radius, pointed_z = _ask_pointed_area(
+                self, request, context, prompt, payload, T_map_E
             )
         except ConfigError as exc:
             return Rejection(request.name, str(exc))
