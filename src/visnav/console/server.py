@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import asyncio
 import secrets
+import socket
 import sys
 import threading
 from collections.abc import Callable
 
 from visnav.console.app import create_app
 from visnav.console.session import ConsoleSession
+from visnav.errors import ConfigError
 
 __all__ = ["serve", "new_token", "LOOPBACK"]
 
@@ -26,6 +28,20 @@ def _allowed_hosts(host: str, port: int) -> tuple[str, ...] | None:
         return None  # every interface: any Host header (the token is still required)
     names = {host, "localhost", "127.0.0.1"} if host in (LOOPBACK, "localhost") else {host}
     return tuple(f"{n}:{port}" for n in sorted(names))
+
+
+def _listen(host: str, port: int) -> socket.socket:
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+    except OSError as exc:
+        sock.close()
+        raise ConfigError(f"--host/--port: cannot listen on {host}:{port}: {exc.strerror or exc}") from None
+    sock.listen(128)
+    sock.set_inheritable(True)
+    return sock
 
 
 def serve(
@@ -46,31 +62,22 @@ def serve(
 
     token = token or new_token()
 
+    sock = _listen(host, port)  # a port in use or a foreign address is a one-line error, before serving
+    bound = int(sock.getsockname()[1])
+    app = create_app(session, token, allowed_hosts=_allowed_hosts(host, bound))
+
     async def main() -> None:
         config = uvicorn.Config(
-            None,  # set below, once the port is known
-            host=host,
-            port=port,
+            app,
             log_level="warning",
             access_log=False,
             lifespan="off",
             timeout_graceful_shutdown=2,
         )
         server = uvicorn.Server(config)
-        holder: dict[str, object] = {}
-
-        async def app(scope: object, receive: object, send: object) -> None:
-            await holder["app"](scope, receive, send)  # type: ignore[operator]
-
-        config.app = app
-        task = asyncio.create_task(server.serve())
-        while not server.started:
-            if task.done():
-                await task  # it failed to start (port in use...): raise its error
-                return
+        task = asyncio.create_task(server.serve(sockets=[sock]))
+        while not server.started and not task.done():
             await asyncio.sleep(0.02)
-        bound = server.servers[0].sockets[0].getsockname()[1]
-        holder["app"] = create_app(session, token, allowed_hosts=_allowed_hosts(host, int(bound)))
         shown = "127.0.0.1" if host in (LOOPBACK, "0.0.0.0", "") else host
         url = f"http://{shown}:{bound}/?token={token}"
         session.start()
