@@ -31,7 +31,7 @@ CHROMIUM_ARGS = [
     "--disable-sync",
 ]
 ROOT = Path(__file__).resolve().parents[1]
-SPEED = 8.0  # simulated seconds per second: the whole task in well under a minute
+SPEED = 15.0  # simulated seconds per second: the whole task in well under a minute
 
 
 def _need_browser():

@@ -93,7 +93,9 @@ def test_a_display_model_in_the_wrong_place_reads_nothing():
 
 def test_arrival_checking_is_a_choice_and_both_modes_differ_when_the_door_reopens():
     """Someone calls the car as its door closes after the floor button (probability 1 here): the robot that
-    does not check gets off at floor 1 believing it arrived; the one that reads the display stays on."""
+    does not check gets off at floor 1 believing it arrived; the one that reads the display stays on. The
+    simulated user points by holding the LED device up (a gesture the robot's cameras see); the error of
+    what the robot perceived is measured."""
     from visnav.pipelines.teach import build_world, run_session
 
     task = load_task_model("take_elevator")
@@ -121,18 +123,7 @@ def test_arrival_checking_is_a_choice_and_both_modes_differ_when_the_door_reopen
     readings = w.executor.floor_readings
     assert any(r["read"] == 1 for r in readings) and readings[-1]["read"] == 2  # it saw floor 1 and stayed
     assert all(r["read"] == r["shown"] for r in readings)
-
-
-# ---- pointing ------------------------------------------------------------------------------------------
-def test_pointing_is_a_gesture_the_cameras_see_and_its_error_is_measured():
-    """The simulated user holds the LED device up at the door and the buttons; the robot finds it in its
-    omni and pinhole images and takes the range from the laser. The measured error (perceived point vs
-    the target meant) is a few centimetres, never zero, and every pointing is measured."""
-    from visnav.pipelines.teach import build_world, run_session
-
-    w = build_world("office", np.random.default_rng(4), pointing_error_m=0.05)
-    s = run_session(w, load_task_model("take_elevator"))
-    assert s.success, s.explain()
+    # pointing was a gesture the cameras saw: every one measured, a few centimetres off, never exact
     pointings = [line for line in w.user.log if line.startswith("point ")]
     errors = np.asarray(w.user.pointing_errors_m)
     assert errors.size == len(pointings) >= 3
@@ -140,6 +131,7 @@ def test_pointing_is_a_gesture_the_cameras_see_and_its_error_is_measured():
     assert any("pointing with the LED device" in e.text for e in s.transcript.entries)
 
 
+# ---- pointing ------------------------------------------------------------------------------------------
 def test_a_click_ray_on_the_camera_image_points_at_the_button():
     """The console's click: a pixel of the camera image becomes a viewing ray, the laser gives the range."""
     import dataclasses
