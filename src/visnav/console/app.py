@@ -121,6 +121,7 @@ def create_app(
         async def stream() -> AsyncIterator[bytes]:
             last = -1
             beat = time.monotonic()
+            sent: dict[str, Any] = {}  # the images this page already has: not sent again
             while True:
                 if await request.is_disconnected():
                     return
@@ -128,7 +129,13 @@ def create_app(
                 if frame.version != last:
                     last = frame.version
                     beat = time.monotonic()
-                    body = json.dumps(frame.data | {"version": frame.version}, allow_nan=False, default=float)
+                    data = frame.data | {"version": frame.version}
+                    for key in ("front", "omni"):
+                        if data.get(key) is not None and data[key] == sent.get(key):
+                            data[key] = None
+                        elif data.get(key) is not None:
+                            sent[key] = data[key]
+                    body = json.dumps(data, allow_nan=False, default=float)
                     yield f"data: {body}\n\n".encode()
                 elif time.monotonic() - beat > 10.0:
                     beat = time.monotonic()
