@@ -332,6 +332,21 @@ def test_a_restarted_server_resumes_and_asks_only_what_is_missing(browser, tmp_p
         st = page.evaluate("() => window.visnav.state()")
         plan = next(e["text"] for e in st["transcript"] if e["text"].startswith("task take_elevator"))
         assert "3 piece(s) to teach (call_button_f1, panel_button_f2, route_to_goal)" in plan
+        # the store panel: export a bundle, forget a piece, import the bundle back
+        with page.expect_download() as dl:
+            page.click("#export")
+        bundle_path = tmp_path / "bundle.json"
+        dl.value.save_as(bundle_path)
+        bundle = json.loads(bundle_path.read_text())
+        assert {p["name"] for p in bundle["pieces"]} == {"route_to_hall", "elevator_f1"}
+        page.click("#forget-route_to_hall")
+        status_is = "() => window.visnav.state().network.nodes.find(n => n.name === 'route_to_hall').status"
+        page.wait_for_function(f"{status_is} === 'missing'", timeout=20_000)
+        assert page.locator("#store tr[data-piece='route_to_hall']").count() == 0
+        page.set_input_files("#import", str(bundle_path))
+        page.wait_for_selector("#store tr[data-piece='route_to_hall']", timeout=20_000)
+        assert "imported" in page.inner_text("#store tr[data-piece='route_to_hall']")
+        page.wait_for_function(f"{status_is} === 'known'", timeout=20_000)
     finally:
         page.close()
         proc2.terminate()

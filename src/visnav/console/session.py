@@ -369,6 +369,7 @@ class ConsoleSession:
         if self._store_dirty.is_set():
             self._store_dirty.clear()
             self._reload_knowledge()
+            self._redraw.set()
         if self._redraw.is_set():
             self._redraw.clear()
             self._publish(force=True)
@@ -724,25 +725,27 @@ class ConsoleSession:
 
     # ---- the knowledge store (web threads: their own connections) ------------------------------------
     def store_rows(self) -> list[dict[str, Any]]:
+        """The store's current pieces of this building with their provenance: how, who (the console stamps
+        it), when, in which run, and the row's origin (``taught`` or ``imported:<source>``)."""
         with KnowledgeStore(self.db) as store:
             current = store.load(self.scope)
-            rows = []
-            for name, piece in current.items():
-                ev = dict(piece.provenance.evidence)
-                rows.append(
-                    {
-                        "name": name,
-                        "kind": piece.kind,
-                        "how": piece.provenance.how,
-                        "when": piece.provenance.when,
-                        "confidence": piece.provenance.confidence,
-                        "who": ev.get(
-                            "who", "imported" if piece.provenance.how.startswith("imported") else "?"
-                        ),
-                        "run": ev.get("run", ""),
-                        "in_model": name in self.task.pieces,
-                    }
-                )
+            origin = {h["name"]: h["origin"] for h in store.history(self.scope) if h["revoked_at"] is None}
+        rows = []
+        for name, piece in current.items():
+            ev = dict(piece.provenance.evidence)
+            rows.append(
+                {
+                    "name": name,
+                    "kind": piece.kind,
+                    "how": piece.provenance.how,
+                    "when": piece.provenance.when,
+                    "confidence": piece.provenance.confidence,
+                    "who": ev.get("who", "?"),
+                    "run": ev.get("run", ""),
+                    "origin": origin.get(name, "taught"),
+                    "in_model": name in self.task.pieces,
+                }
+            )
         return rows
 
     def forget(self, data: Mapping[str, Any]) -> dict[str, Any]:

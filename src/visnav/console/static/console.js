@@ -278,7 +278,7 @@
     tbody.innerHTML = "";
     data.pieces.forEach((p) => {
       const tr = el("tr", { "data-piece": p.name });
-      [p.name, p.kind, p.how, p.who, p.when, p.run, p.confidence.toFixed(2)].forEach((v) => tr.appendChild(el("td", {}, String(v))));
+      [p.name, p.kind, p.how, p.who, p.when, p.run, p.origin, p.confidence.toFixed(2)].forEach((v) => tr.appendChild(el("td", {}, String(v))));
       const td = el("td", {});
       td.appendChild(button("forget-" + p.name, "forget", () => post("/api/forget", { name: p.name }).then(refreshStore)));
       td.appendChild(button("reteach-" + p.name, "re-teach", () => post("/api/forget", { name: p.name, reteach: true }).then(refreshStore)));
