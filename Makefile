@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/visnav demo --out runs/demo
+	$(BIN)/visnav demo --out runs/demo --overwrite
 
 # The console's browser tests drive Debian's chromium through Playwright (its own browser download cannot
 # work here): installed as root where it is missing, else a clear message.
