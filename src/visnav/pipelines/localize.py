@@ -532,6 +532,10 @@ def run_campus(
         "draws from the map's own uncertainty; features come from the pixels (SAD disparity, "
         "walls, skylines, vanishing points, corners).",
     )
+    sec.add_headline(  # Bar-Shalom: the run average over frames against its own band chi2(N T dof)/(N T)
+        "NEES, time average", metrics["nees_time_average"], band=metrics["nees_time_average_band"],
+        lower_is_better=False,
+    )
     sec.add_table(
         ["feature", "x (m)", "std", "y (m)", "std", "theta (deg)", "std"],
         [
