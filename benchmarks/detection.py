@@ -1,5 +1,13 @@
 """Button detection on the real panel photos and elevator / button detection on randomised buildings.
 
+Sun Moon University photos (``$VISNAV_DATA/elevator_buttons_sunmoon/<split>``, 416 x 416, YOLO boxes;
+Sun Moon University, Elevator Button Recognition, Roboflow Universe, CC BY 4.0), side by side on the same
+photos in one run: ``learned`` (:class:`visnav.vision.button_learned.LearnedButtonDetector`, the shipped
+weights, trained on ``train/`` only), ``rules`` (:class:`visnav.vision.buttons.ButtonDetector`, panel
+layout) and ``hough`` (``cv2.HoughCircles`` alone, the textbook way): precision, recall, per-photo 10th
+percentiles, and seconds per photo (wall and CPU; the floor is reading and stretching the photo, also
+printed). ``--split valid`` is the test split; ``--split train`` the tune split.
+
 Real photos (``$VISNAV_DATA/elevator_buttons``, 6 annotated photos, 93 buttons; the whole photo is the
 indicated area; a detection counts at IoU >= 0.5), side by side:
 
@@ -22,7 +30,8 @@ Randomised buildings: laser elevator detection (door pointed at / plain wall poi
 detection (hall and car panels), :func:`visnav.pipelines.elevator_world.evaluate_elevator_detection` and
 :func:`~visnav.pipelines.elevator_world.evaluate_button_detection`.
 
-Run: ``.venv/bin/python benchmarks/detection.py [--worlds 50] [--seed 0]``
+Run: ``.venv/bin/python benchmarks/detection.py [--worlds 50] [--seed 0] [--split valid] [--limit N]
+[--skip-voc] [--skip-sim]``
 """
 
 from __future__ import annotations
@@ -35,9 +44,11 @@ import numpy as np
 
 from visnav.datasets.elevator_buttons import load_elevator_buttons
 from visnav.datasets.paths import dataset_dir
-from visnav.eval.detection import match_detections, precision_recall
+from visnav.datasets.yolo_buttons import load_yolo_split
+from visnav.eval.detection import match_detections, per_image_summary, precision_recall
 from visnav.pipelines.buttons_eval import make_detectors
 from visnav.pipelines.elevator_world import evaluate_button_detection, evaluate_elevator_detection
+from visnav.vision.button_learned import LearnedButtonDetector
 from visnav.vision.buttons import ButtonDetector
 
 
@@ -64,10 +75,54 @@ def hough_only(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ), np.ones(c.shape[0])
 
 
+def _boxes_scores(det: object) -> object:
+    return lambda img: (lambda r: (r.boxes_xyxy, r.scores))(det.detect(img))  # type: ignore[attr-defined]
+
+
+def sunmoon(split: str, limit: int | None) -> None:
+    """Learned vs rules vs HoughCircles on one Sun Moon split, timed side by side on the same photos."""
+    items = load_yolo_split(dataset_dir("elevator_buttons_sunmoon") / split)
+    if limit:
+        items = items[:limit]
+    learned = LearnedButtonDetector()
+    methods = {
+        "learned": _boxes_scores(learned),
+        "rules": _boxes_scores(ButtonDetector()),
+        "hough": hough_only,
+        "floor": lambda img: (np.empty((0, 4)), np.empty(0)),
+    }
+    images = [(a.load(), a.boxes_xyxy) for a in items]
+    for name, fn in methods.items():
+        matches, wall, cpu = [], [], []
+        for img, truth in images:
+            t0, c0 = time.perf_counter(), time.process_time()
+            if name == "floor":
+                LearnedButtonDetector.work_image(img, 416)
+            boxes, scores = fn(img)
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+            matches.append(match_detections(boxes, truth, scores))
+        c = precision_recall(matches)
+        s = per_image_summary(matches, np.random.default_rng(0))
+        print(
+            f"sunmoon_{split}_{name}_precision={c.precision:.3f} "
+            f"sunmoon_{split}_{name}_recall={c.recall:.3f} "
+            f"ci95_p={s['precision_ci95_bootstrap'][0]:.3f}-{s['precision_ci95_bootstrap'][1]:.3f} "
+            f"ci95_r={s['recall_ci95_bootstrap'][0]:.3f}-{s['recall_ci95_bootstrap'][1]:.3f} "
+            f"p10_p={s['per_image_precision_p10']:.3f} p10_r={s['per_image_recall_p10']:.3f} "
+            f"tp={c.true_positives} fp={c.false_positives} fn={c.false_negatives} "
+            f"s_per_photo_wall={np.mean(wall):.4f} s_per_photo_cpu={np.mean(cpu):.4f} "
+            f"s_per_photo_wall_median={np.median(wall):.4f}"
+        )
+    n_buttons = sum(t.shape[0] for _, t in images)
+    print(f"sunmoon_{split}_n_images={len(images)} sunmoon_{split}_n_buttons={n_buttons}")
+
+
 def real_photos() -> None:
     items = load_elevator_buttons(dataset_dir("elevator_buttons"))
     lopo, _ = make_detectors(items, "verifier")
     per_photo = {
+        "learned": [LearnedButtonDetector()] * len(items),
         "ours": [ButtonDetector()] * len(items),
         "plain": [ButtonDetector(panel_layout=False)] * len(items),
         "verifier_lopo": lopo,
@@ -127,9 +182,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--worlds", type=int, default=50)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--split", default="valid", help="Sun Moon split: valid (test) or train (tune)")
+    parser.add_argument("--limit", type=int, default=None, help="first N photos of the split only")
+    parser.add_argument("--skip-voc", action="store_true")
+    parser.add_argument("--skip-sim", action="store_true")
     args = parser.parse_args()
-    real_photos()
-    randomised(args.worlds, args.seed)
+    sunmoon(args.split, args.limit)
+    if not args.skip_voc:
+        real_photos()
+    if not args.skip_sim:
+        randomised(args.worlds, args.seed)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""`visnav eval buttons`."""
+"""`visnav eval buttons` and `visnav train-buttons`."""
 
 from __future__ import annotations
 
@@ -7,7 +7,17 @@ from typing import Annotated
 
 import typer
 
-from visnav.commands.common import OutOption, OverwriteOption, SeedOption, command_run, print_summary, stages
+from visnav.commands.common import (
+    OutOption,
+    OverwriteOption,
+    SeedOption,
+    check_out,
+    command_run,
+    print_summary,
+    stages,
+)
+
+_MODES = ("learned", "rules", "plain", "verifier", "synthetic")
 
 
 def register(app: typer.Typer, eval_app: typer.Typer) -> None:
@@ -19,7 +29,11 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             Path | None,
             typer.Option(
                 "--dir",
-                help="Folder of photos with Pascal-VOC .xml boxes (default: $VISNAV_DATA/elevator_buttons).",
+                help=(
+                    "Annotated photos: a Pascal-VOC folder (tN.jpg + tN.xml) or a YOLO split folder "
+                    "(images/, labels/, data.yaml here or in the parent). Default: "
+                    "$VISNAV_DATA/elevator_buttons."
+                ),
             ),
         ] = None,
         iou: Annotated[float, typer.Option(min=0.05, max=1.0, help="IoU of a true positive.")] = 0.5,
@@ -27,16 +41,21 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             str,
             typer.Option(
                 help=(
-                    "rules: shape search + panel layout (nothing learned); plain: without the layout "
-                    "reasoning; verifier: + a HOG/logistic-regression verifier fitted on --train-dir "
-                    "(leave-one-photo-out when that is --dir or not given); synthetic: that verifier "
-                    "fitted on panels rendered by the simulator (--seed)."
+                    "learned: candidates scored by networks trained on the Sun Moon University photos "
+                    "and rendered panels (--model, default the shipped weights); rules: shape search + "
+                    "panel layout (nothing learned); plain: without the layout reasoning; verifier: + a "
+                    "HOG/logistic-regression verifier fitted on --train-dir (leave-one-photo-out when "
+                    "that is --dir or not given); synthetic: that verifier fitted on rendered panels."
                 )
             ),
-        ] = "rules",
+        ] = "learned",
         train_dir: Annotated[
             Path | None,
             typer.Option("--train-dir", help="Annotated photos to fit the verifier on (--mode verifier)."),
+        ] = None,
+        model: Annotated[
+            Path | None,
+            typer.Option("--model", help="A model file of `visnav train-buttons` (--mode learned)."),
         ] = None,
         seed: SeedOption = 0,
         out: OutOption = None,
@@ -44,15 +63,20 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
     ) -> None:
         """Precision and recall of button detection on annotated elevator-panel photos."""
         from visnav.datasets.paths import dataset_dir
-        from visnav.errors import require_dir
+        from visnav.errors import ConfigError, require_dir, require_file
         from visnav.pipelines.buttons_eval import evaluate_buttons
 
+        if mode not in _MODES:
+            raise ConfigError(f"--mode ({mode!r}) must be one of {_MODES}")
+        check_out(out, "eval-buttons", overwrite)
         folder_in = (
             require_dir(dir, "annotated photo folder", "--dir") if dir else dataset_dir("elevator_buttons")
         )
         if train_dir is not None:
             require_dir(train_dir, "annotated photo folder", "--train-dir")
-        config = {"dir": folder_in, "iou": iou, "mode": mode, "train_dir": train_dir}
+        if model is not None:
+            require_file(model, "button model", "--model")
+        config = {"dir": folder_in, "iou": iou, "mode": mode, "train_dir": train_dir, "model": model}
         with (
             command_run(out, "eval-buttons", overwrite=overwrite, seed=seed, config=config) as folder,
             stages(total=4 if mode in ("verifier", "synthetic") else 3) as on_stage,
@@ -64,6 +88,7 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
                 train_folder=train_dir,
                 seed=seed,
                 iou_threshold=iou,
+                model_path=model,
                 on_stage=on_stage,
             )
         print_summary(
@@ -74,6 +99,61 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
                 "annotated buttons": metrics["n_annotated_buttons"],
                 "precision": metrics["precision"],
                 "recall": metrics["recall"],
+                "precision 95% (photo bootstrap)": metrics["precision_ci95"],
+                "recall 95% (photo bootstrap)": metrics["recall_ci95"],
+                "per-photo 10th percentile P / R": (
+                    metrics["per_image_precision_p10"],
+                    metrics["per_image_recall_p10"],
+                ),
                 "seconds per photo": metrics["seconds_per_image"],
+            },
+        )
+
+    @app.command("train-buttons")
+    def train_buttons(
+        dir: Annotated[
+            Path,
+            typer.Option(
+                "--dir",
+                help="Training photos: a YOLO split folder (e.g. elevator_buttons_sunmoon/train) or VOC.",
+            ),
+        ],
+        rendered: Annotated[
+            int, typer.Option("--rendered", min=0, help="Rendered panels added to the training photos.")
+        ] = 200,
+        epochs: Annotated[int, typer.Option(min=1, help="Adam epochs of each network.")] = 20,
+        seed: SeedOption = 0,
+        out: OutOption = None,
+        overwrite: OverwriteOption = False,
+    ) -> None:
+        """Train the learned button detector; writes button_detector.npz and the held-out figures."""
+        from visnav.errors import require_dir
+        from visnav.pipelines.buttons_train import train_button_model
+        from visnav.vision.button_training import TrainingConfig
+
+        check_out(out, "train-buttons", overwrite)
+        folder_in = require_dir(dir, "annotated photo folder", "--dir")
+        config = {"dir": folder_in, "rendered": rendered, "epochs": epochs}
+        with (
+            command_run(out, "train-buttons", overwrite=overwrite, seed=seed, config=config) as folder,
+            stages(total=4) as on_stage,
+        ):
+            _, metrics = train_button_model(
+                folder_in,
+                folder,
+                n_rendered=rendered,
+                seed=seed,
+                config=TrainingConfig(epochs=epochs),
+                on_stage=on_stage,
+            )
+        hold = metrics["hold"]
+        print_summary(
+            folder,
+            {
+                "training photos": metrics["n_training_photos"],
+                "rendered panels": metrics["n_rendered_panels"],
+                "held-out precision": hold["precision"],
+                "held-out recall": hold["recall"],
+                "threshold": hold["threshold"],
             },
         )

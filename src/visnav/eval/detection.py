@@ -18,7 +18,16 @@ from visnav.errors import ConfigError
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["box_iou", "match_detections", "MatchResult", "DetectionCounts", "precision_recall"]
+__all__ = [
+    "box_iou",
+    "bootstrap_interval",
+    "match_detections",
+    "MatchResult",
+    "DetectionCounts",
+    "per_image_summary",
+    "precision_recall",
+    "wilson_interval",
+]
 
 
 def _boxes(b: ArrayLike, name: str) -> FloatArray:
@@ -141,3 +150,73 @@ def precision_recall(results: Iterable[MatchResult]) -> DetectionCounts:
         fp += r.false_positives
         fn += r.false_negatives
     return DetectionCounts(true_positives=tp, false_positives=fp, false_negatives=fn)
+
+
+def wilson_interval(successes: int, trials: int, *, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (95% for the default ``z``); (0, 1) for 0 trials.
+
+    Wilson (1927), "Probable inference, the law of succession, and statistical inference", JASA 22.
+    """
+    if trials < 0 or not 0 <= successes <= trials:
+        raise ConfigError(f"successes ({successes}) must be in [0, trials ({trials})]")
+    if trials == 0:
+        return 0.0, 1.0
+    p = successes / trials
+    denom = 1.0 + z * z / trials
+    centre = (p + z * z / (2 * trials)) / denom
+    half = z * np.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denom
+    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
+
+
+def bootstrap_interval(
+    tp: ArrayLike,
+    n_det: ArrayLike,
+    n_truth: ArrayLike,
+    rng: np.random.Generator,
+    *,
+    n_boot: int = 2000,
+    level: float = 0.95,
+) -> dict[str, tuple[float, float]]:
+    """Percentile intervals of micro precision and recall when the *photos* are resampled with replacement.
+
+    ``tp``, ``n_det``, ``n_truth``: per-photo true positives, detections and annotated boxes (P,). A photo
+    is the unit of sampling because detections within a photo are not independent (one panel style).
+    """
+    t, d, g = (np.asarray(a, float).reshape(-1) for a in (tp, n_det, n_truth))
+    if not t.size == d.size == g.size or t.size == 0:
+        raise ConfigError("tp, n_det and n_truth must be non-empty arrays of one length")
+    idx = rng.integers(0, t.size, size=(n_boot, t.size))
+    ts, ds, gs = t[idx].sum(axis=1), d[idx].sum(axis=1), g[idx].sum(axis=1)
+    prec = np.where(ds > 0, ts / np.maximum(ds, 1), 1.0)
+    rec = np.where(gs > 0, ts / np.maximum(gs, 1), 1.0)
+    a = 100 * (1 - level) / 2
+    return {
+        "precision": (float(np.percentile(prec, a)), float(np.percentile(prec, 100 - a))),
+        "recall": (float(np.percentile(rec, a)), float(np.percentile(rec, 100 - a))),
+    }
+
+
+def per_image_summary(
+    results: Iterable[MatchResult], rng: np.random.Generator, *, n_boot: int = 2000
+) -> dict[str, float | list[float]]:
+    """Per-photo precision and recall: mean, 10th percentile, the Wilson intervals of the pooled counts
+    and the photo-bootstrap intervals (:func:`bootstrap_interval`)."""
+    rs = list(results)
+    if not rs:
+        raise ConfigError("per_image_summary needs at least one image")
+    tp = np.array([r.true_positives for r in rs])
+    nd = np.array([r.true_positives + r.false_positives for r in rs])
+    ng = np.array([r.n_truth for r in rs])
+    p_img = np.where(nd > 0, tp / np.maximum(nd, 1), 1.0)
+    r_img = np.where(ng > 0, tp / np.maximum(ng, 1), 1.0)
+    boot = bootstrap_interval(tp, nd, ng, rng, n_boot=n_boot)
+    return {
+        "precision_ci95_wilson": list(wilson_interval(int(tp.sum()), int(nd.sum()))),
+        "recall_ci95_wilson": list(wilson_interval(int(tp.sum()), int(ng.sum()))),
+        "precision_ci95_bootstrap": list(boot["precision"]),
+        "recall_ci95_bootstrap": list(boot["recall"]),
+        "per_image_precision_mean": float(p_img.mean()),
+        "per_image_recall_mean": float(r_img.mean()),
+        "per_image_precision_p10": float(np.percentile(p_img, 10)),
+        "per_image_recall_p10": float(np.percentile(r_img, 10)),
+    }

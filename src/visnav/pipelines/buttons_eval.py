@@ -1,13 +1,21 @@
 """Score button detection on a folder of annotated panel photos (``visnav eval buttons``).
 
-Each photo is searched as a whole (the whole photo is the "indicated area"); a detection counts when it
+The folder may be a Pascal-VOC folder (as ``elevator_buttons``) or a YOLO split folder (``DIR/images``,
+``DIR/labels``, ``data.yaml`` in DIR or its parent; the class mapping to "button" is
+:data:`visnav.datasets.yolo_buttons.NON_BUTTON_CLASSES`). Each photo is searched as a whole (the
+whole photo is the "indicated area"); a detection counts when it
 overlaps an annotated ``button`` box with IoU >= 0.5 (greedy one-to-one matching in decreasing score,
 :mod:`visnav.eval.detection`). Writes ``metrics.json`` (``precision``, ``recall``, ``n_images``, counts,
-per-image rows, seconds per photo), a few annotated photos and ``report.html`` into the run folder.
+per-image rows with each photo's precision and recall, seconds per photo; the 95% intervals of precision
+and recall, Wilson and bootstrap over photos, and the per-photo 10th percentiles), a few annotated photos
+and ``report.html`` into the run folder.
 
 Modes (``mode``):
 
-- ``"rules"`` (default): :class:`~visnav.vision.buttons.ButtonDetector` with the panel-layout reasoning;
+- ``"learned"`` (default): :class:`~visnav.vision.button_learned.LearnedButtonDetector` with the shipped
+  weights (trained on ``elevator_buttons_sunmoon/train`` and rendered panels; Sun Moon University,
+  Elevator Button Recognition, Roboflow Universe, CC BY 4.0) or the model file ``model_path``;
+- ``"rules"``: :class:`~visnav.vision.buttons.ButtonDetector` with the panel-layout reasoning;
   nothing is learned;
 - ``"plain"``: the same detector without the layout reasoning (``panel_layout=False``), the shape search
   the simulated robot uses;
@@ -28,9 +36,10 @@ from typing import Any
 import cv2
 import numpy as np
 
-from visnav.datasets.elevator_buttons import AnnotatedImage, load_elevator_buttons
+from visnav.datasets.elevator_buttons import AnnotatedImage
+from visnav.datasets.yolo_buttons import load_button_photos
 from visnav.errors import ConfigError
-from visnav.eval.detection import MatchResult, match_detections, precision_recall
+from visnav.eval.detection import MatchResult, match_detections, per_image_summary, precision_recall
 from visnav.eval.report import Report
 from visnav.io import atomic_write_bytes, save_json
 from visnav.pipelines.odometry import StageCallback, ignore_stage
@@ -38,7 +47,7 @@ from visnav.vision.buttons import ButtonDetections, ButtonDetector
 
 __all__ = ["evaluate_buttons", "draw_detections", "MODES", "make_detectors"]
 
-MODES = ("rules", "plain", "verifier", "synthetic")
+MODES = ("learned", "rules", "plain", "verifier", "synthetic")
 
 
 def draw_detections(
@@ -48,16 +57,23 @@ def draw_detections(
     match: MatchResult,
     *,
     max_side_px: int = 700,
+    caption: str = "",
 ) -> np.ndarray:
-    """The photo with annotations (green), true positives (blue) and false positives (red), downscaled."""
+    """The photo with annotations (green), true positives (blue) and false positives (red), downscaled,
+    with ``caption`` (e.g. the training data's attribution) in a band below."""
     vis = image.copy()
     t = max(1, int(round(max(image.shape[:2]) / 400)))
+    s = min(1.0, max_side_px / max(vis.shape[:2]))
     for b in truth_xyxy.astype(int):
         cv2.rectangle(vis, (b[0], b[1]), (b[2], b[3]), (0, 200, 0), t)
     for b, m in zip(detections.boxes_xyxy.astype(int), match.detection_match, strict=True):
         cv2.rectangle(vis, (b[0], b[1]), (b[2], b[3]), (255, 80, 0) if m >= 0 else (0, 0, 255), t)
-    s = min(1.0, max_side_px / max(vis.shape[:2]))
-    return cv2.resize(vis, None, fx=s, fy=s, interpolation=cv2.INTER_AREA) if s < 1 else vis
+    vis = cv2.resize(vis, None, fx=s, fy=s, interpolation=cv2.INTER_AREA) if s < 1 else vis
+    if caption:
+        band = np.full((18, vis.shape[1], 3), 255, np.uint8)
+        cv2.putText(band, caption, (3, 13), cv2.FONT_HERSHEY_PLAIN, 0.8, (0, 0, 0), 1, cv2.LINE_AA)
+        vis = np.vstack([vis, band])
+    return vis
 
 
 def _score_one(
@@ -79,10 +95,18 @@ def make_detectors(
     detector: ButtonDetector | None = None,
     seed: int = 0,
     n_synthetic: int = 100,
+    model_path: str | Path | None = None,
 ) -> tuple[list[Any], str]:
     """One detector per photo of ``items`` for ``mode`` (module docstring) and a line describing it."""
     if mode not in MODES:
         raise ConfigError(f"mode ({mode!r}) must be one of {MODES}")
+    if mode == "learned":
+        from visnav.vision.button_learned import ButtonModel, LearnedButtonDetector
+
+        model = ButtonModel.load(model_path) if model_path is not None else None
+        det = LearnedButtonDetector(model=model)
+        where = str(model_path) if model_path is not None else "the shipped weights"
+        return [det] * len(items), f"learned detector ({where})"
     if mode == "rules":
         return [detector or ButtonDetector()] * len(items), "rule-based, panel layout"
     if mode == "plain":
@@ -97,7 +121,7 @@ def make_detectors(
         v = ButtonVerifier(detector=base).fit([p[0] for p in panels], [p[1] for p in panels])
         return [v] * len(items), f"verifier fitted on {n_synthetic} synthetic panels (seed {seed})"
     if train_folder is not None and not same_folder:
-        train = load_elevator_buttons(train_folder)
+        train = load_button_photos(train_folder)
         v = ButtonVerifier(detector=base).fit([a.load() for a in train], [a.boxes_xyxy for a in train])
         return [v] * len(items), f"verifier fitted on {len(train)} photos of {train_folder}"
     if len(items) < 2:
@@ -120,6 +144,7 @@ def evaluate_buttons(
     seed: int = 0,
     iou_threshold: float = 0.5,
     n_report_images: int = 4,
+    model_path: str | Path | None = None,
     on_stage: StageCallback = ignore_stage,
 ) -> dict[str, Any]:
     """Detect buttons in every annotated photo under ``folder``; returns (and, with ``out_folder``, writes)
@@ -127,13 +152,20 @@ def evaluate_buttons(
     if mode not in MODES:
         raise ConfigError(f"mode ({mode!r}) must be one of {MODES}")
     on_stage("loading annotations")
-    items = load_elevator_buttons(folder)
+    items = load_button_photos(folder)
     same = train_folder is None or Path(train_folder).resolve() == Path(folder).resolve()
     if mode in ("verifier", "synthetic"):
         on_stage("fitting the verifier")
     detectors, how = make_detectors(
-        items, mode, train_folder=train_folder, same_folder=same, detector=detector, seed=seed
+        items,
+        mode,
+        train_folder=train_folder,
+        same_folder=same,
+        detector=detector,
+        seed=seed,
+        model_path=model_path,
     )
+    caption = _caption(detectors[0]) if mode == "learned" else ""
     on_stage("detecting buttons")
     rows: list[dict[str, Any]] = []
     matches: list[MatchResult] = []
@@ -151,13 +183,22 @@ def evaluate_buttons(
                 "true_positives": m.true_positives,
                 "false_positives": m.false_positives,
                 "false_negatives": m.false_negatives,
+                "precision": m.true_positives / len(found) if len(found) else 1.0,
+                "recall": m.true_positives / m.n_truth if m.n_truth else 1.0,
                 "seconds": round(dt, 4),
             }
         )
         if out_folder is not None and len(shown) < n_report_images:
-            shown.append((item.image_path.stem, draw_detections(image, item.boxes_xyxy, found, m)))
+            vis = draw_detections(image, item.boxes_xyxy, found, m, caption=caption)
+            shown.append((item.image_path.stem, vis))
     counts = precision_recall(matches)
+    summary = per_image_summary(matches, np.random.default_rng(seed))
     base = detector or ButtonDetector(panel_layout=mode != "plain")
+    settings = (
+        {"model": detectors[0]._model.metadata}  # type: ignore[attr-defined]
+        if mode == "learned"
+        else {k: getattr(base, k) for k in base.__dataclass_fields__}
+    )
     metrics: dict[str, Any] = {
         "dataset": str(folder),
         "n_images": len(items),
@@ -168,14 +209,24 @@ def evaluate_buttons(
         "train_folder": None if train_folder is None else str(train_folder),
         "seed": seed,
         **counts.to_dict(),
+        "precision_ci95": summary["precision_ci95_bootstrap"],
+        "recall_ci95": summary["recall_ci95_bootstrap"],
+        **summary,
         "seconds_per_image": float(np.mean(times)),
         "per_image": rows,
-        "detector": {k: getattr(base, k) for k in base.__dataclass_fields__},
+        "detector": settings,
     }
+    if mode == "learned":
+        metrics["attribution"] = detectors[0]._model.metadata.get("attribution", "")  # type: ignore[attr-defined]
     if out_folder is not None:
         on_stage("writing report")
         _write(Path(out_folder), metrics, shown)
     return metrics
+
+
+def _caption(detector: Any) -> str:
+    meta = detector._model.metadata
+    return f"detector trained on {meta.get('attribution', 'unknown data')}"
 
 
 def _write(folder: Path, metrics: dict[str, Any], shown: list[tuple[str, np.ndarray]]) -> None:
@@ -185,9 +236,9 @@ def _write(folder: Path, metrics: dict[str, Any], shown: list[tuple[str, np.ndar
     report.add_section(
         "Button detection",
         (
-            "Circular (Hough) and rectangular (contour) button shapes, label plates joined to their button, "
-            "scored by repetition in rows and columns, panel layout (size agreement, label style); "
-            f"method: {metrics['method']}. A detection counts at IoU >= "
+            f"Method: {metrics['method']}. "
+            + (f"Training data: {metrics['attribution']}. " if metrics.get("attribution") else "")
+            + "A detection counts at IoU >= "
             f"{metrics['iou_threshold']} with an annotated button (greedy one-to-one matching)."
         ),
     )
@@ -203,6 +254,10 @@ def _write(folder: Path, metrics: dict[str, Any], shown: list[tuple[str, np.ndar
                 "true_positives",
                 "false_positives",
                 "false_negatives",
+                "precision_ci95",
+                "recall_ci95",
+                "per_image_precision_p10",
+                "per_image_recall_p10",
                 "seconds_per_image",
             )
         }
@@ -217,12 +272,16 @@ def _write(folder: Path, metrics: dict[str, Any], shown: list[tuple[str, np.ndar
                 "true_positives",
                 "false_positives",
                 "false_negatives",
+                "precision",
+                "recall",
                 "seconds",
             )
         ]
         for r in metrics["per_image"]
     ]
-    report.add_table(["image", "buttons", "detections", "TP", "FP", "FN", "s"], rows, caption="Per photo")
+    report.add_table(
+        ["image", "buttons", "detections", "TP", "FP", "FN", "P", "R", "s"], rows, caption="Per photo"
+    )
     for stem, img in shown:
         ok, buf = cv2.imencode(".png", img)
         if ok:
