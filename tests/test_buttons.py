@@ -238,7 +238,7 @@ def test_real_photos_reach_the_issue_targets(require_dataset):
     """In-sample regression check (the rules were designed on these six photos): P, R >= 0.85."""
     from visnav.pipelines.buttons_eval import evaluate_buttons
 
-    m = evaluate_buttons(require_dataset("elevator_buttons"))
+    m = evaluate_buttons(require_dataset("elevator_buttons"), mode="rules")
     assert m["precision"] >= 0.85 and m["recall"] >= 0.85
     plain = evaluate_buttons(require_dataset("elevator_buttons"), mode="plain")
     assert plain["precision"] < m["precision"]

@@ -70,10 +70,24 @@ def draw_detections(
         cv2.rectangle(vis, (b[0], b[1]), (b[2], b[3]), (255, 80, 0) if m >= 0 else (0, 0, 255), t)
     vis = cv2.resize(vis, None, fx=s, fy=s, interpolation=cv2.INTER_AREA) if s < 1 else vis
     if caption:
-        band = np.full((18, vis.shape[1], 3), 255, np.uint8)
-        cv2.putText(band, caption, (3, 13), cv2.FONT_HERSHEY_PLAIN, 0.8, (0, 0, 0), 1, cv2.LINE_AA)
-        vis = np.vstack([vis, band])
+        vis = np.vstack([vis, _caption_band(caption, vis.shape[1])])
     return vis
+
+
+def _caption_band(caption: str, width: int) -> np.ndarray:
+    """White band with ``caption`` in black, wrapped at word boundaries to ``width`` pixels."""
+    font, scale = cv2.FONT_HERSHEY_PLAIN, 0.8
+    lines: list[str] = []
+    for word in caption.split():
+        trial = f"{lines[-1]} {word}" if lines else word
+        if lines and cv2.getTextSize(trial, font, scale, 1)[0][0] <= width - 6:
+            lines[-1] = trial
+        else:
+            lines.append(word)
+    band = np.full((14 * len(lines) + 4, width, 3), 255, np.uint8)
+    for k, line in enumerate(lines):
+        cv2.putText(band, line, (3, 13 + 14 * k), font, scale, (0, 0, 0), 1, cv2.LINE_AA)
+    return band
 
 
 def _score_one(
@@ -139,7 +153,7 @@ def evaluate_buttons(
     out_folder: str | Path | None = None,
     *,
     detector: ButtonDetector | None = None,
-    mode: str = "rules",
+    mode: str = "learned",
     train_folder: str | Path | None = None,
     seed: int = 0,
     iou_threshold: float = 0.5,

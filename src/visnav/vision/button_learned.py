@@ -196,23 +196,27 @@ def default_model() -> ButtonModel:
 
 
 def nms_nested(boxes: FloatArray, scores: FloatArray, iou: float, nest: float) -> NDArray[np.int64]:
-    """Indices kept by greedy suppression (best first): IoU above ``iou`` or nesting above ``nest``."""
+    """Indices kept by greedy suppression (best first): IoU above ``iou`` or nesting above ``nest``.
+
+    Overlaps are computed for the kept boxes only, one row at a time (O(kept x N), not N x N).
+    """
     b = np.asarray(boxes, float).reshape(-1, 4)
     if b.shape[0] == 0:
         return np.empty(0, dtype=np.int64)
-    iw = np.clip(np.minimum(b[:, None, 2], b[None, :, 2]) - np.maximum(b[:, None, 0], b[None, :, 0]), 0, None)
-    ih = np.clip(np.minimum(b[:, None, 3], b[None, :, 3]) - np.maximum(b[:, None, 1], b[None, :, 1]), 0, None)
-    inter = iw * ih
     area = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
-    over = (inter / (area[:, None] + area[None, :] - inter + 1e-12) > iou) | (
-        inter / (np.minimum(area[:, None], area[None, :]) + 1e-12) > nest
-    )
     alive = np.ones(b.shape[0], dtype=bool)
     keep: list[int] = []
     for i in np.argsort(-np.asarray(scores, float), kind="stable"):
-        if alive[i]:
-            keep.append(int(i))
-            alive &= ~over[i]
+        if not alive[i]:
+            continue
+        keep.append(int(i))
+        iw = np.clip(np.minimum(b[i, 2], b[:, 2]) - np.maximum(b[i, 0], b[:, 0]), 0, None)
+        ih = np.clip(np.minimum(b[i, 3], b[:, 3]) - np.maximum(b[i, 1], b[:, 1]), 0, None)
+        inter = iw * ih
+        over = (inter / (area[i] + area - inter + 1e-12) > iou) | (
+            inter / (np.minimum(area[i], area) + 1e-12) > nest
+        )
+        alive &= ~over
     return np.asarray(keep, dtype=np.int64)
 
 

@@ -36,6 +36,7 @@ from visnav.vision.button_learned import (
     box_deltas,
     layout_features,
 )
+from visnav.vision.button_verifier import _iou
 
 FloatArray = NDArray[np.float64]
 
@@ -71,15 +72,6 @@ class TrainingConfig:
             raise ConfigError(f"hold_fraction ({self.hold_fraction!r}) must be in [0.05, 0.5]")
         if self.per_band < 1 or self.epochs < 1 or not self.hidden:
             raise ConfigError("per_band and epochs must be >= 1 and hidden non-empty")
-
-
-def _iou(a: FloatArray, b: FloatArray) -> FloatArray:
-    iw = np.clip(np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
-    ih = np.clip(np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
-    inter = iw * ih
-    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
-    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
-    return inter / (area_a[:, None] + area_b[None, :] - inter + 1e-12)
 
 
 def greedy_true_positives(boxes: FloatArray, scores: FloatArray, truth: FloatArray) -> NDArray[np.bool_]:
