@@ -17,8 +17,6 @@ from visnav.commands.common import (
     stages,
 )
 
-_MODES = ("learned", "rules", "plain", "verifier", "synthetic")
-
 
 def register(app: typer.Typer, eval_app: typer.Typer) -> None:
     """Add this capability's commands to the top-level app and to ``visnav eval``."""
@@ -64,10 +62,10 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         """Precision and recall of button detection on annotated elevator-panel photos."""
         from visnav.datasets.paths import dataset_dir
         from visnav.errors import ConfigError, require_dir, require_file
-        from visnav.pipelines.buttons_eval import evaluate_buttons
+        from visnav.pipelines.buttons_eval import MODES, evaluate_buttons
 
-        if mode not in _MODES:
-            raise ConfigError(f"--mode ({mode!r}) must be one of {_MODES}")
+        if mode not in MODES:
+            raise ConfigError(f"--mode ({mode!r}) must be one of: {', '.join(MODES)}")
         check_out(out, "eval-buttons", overwrite)
         folder_in = (
             require_dir(dir, "annotated photo folder", "--dir") if dir else dataset_dir("elevator_buttons")
