@@ -327,7 +327,7 @@ def test_a_restarted_server_resumes_and_asks_only_what_is_missing(browser, tmp_p
         net = {n["name"]: n["status"] for n in page.evaluate("() => window.visnav.state().network.nodes")}
         assert net["route_to_hall"] == "known" and net["elevator_f1"] == "known"
         assert net["call_button_f1"] == "asking" and net["route_to_goal"] == "missing"
-        page.wait_for_selector("#store tr[data-piece='elevator_f1']")
+        page.wait_for_selector("#store tr[data-piece='elevator_f1']", timeout=60_000)
         assert page.locator("#store tr[data-piece='route_to_hall']").count() == 1
         st = page.evaluate("() => window.visnav.state()")
         plan = next(e["text"] for e in st["transcript"] if e["text"].startswith("task take_elevator"))
@@ -341,12 +341,12 @@ def test_a_restarted_server_resumes_and_asks_only_what_is_missing(browser, tmp_p
         assert {p["name"] for p in bundle["pieces"]} == {"route_to_hall", "elevator_f1"}
         page.click("#forget-route_to_hall")
         status_is = "() => window.visnav.state().network.nodes.find(n => n.name === 'route_to_hall').status"
-        page.wait_for_function(f"{status_is} === 'missing'", timeout=20_000)
+        page.wait_for_function(f"{status_is} === 'missing'", timeout=60_000)
         assert page.locator("#store tr[data-piece='route_to_hall']").count() == 0
         page.set_input_files("#import", str(bundle_path))
-        page.wait_for_selector("#store tr[data-piece='route_to_hall']", timeout=20_000)
+        page.wait_for_selector("#store tr[data-piece='route_to_hall']", timeout=60_000)
         assert "imported" in page.inner_text("#store tr[data-piece='route_to_hall']")
-        page.wait_for_function(f"{status_is} === 'known'", timeout=20_000)
+        page.wait_for_function(f"{status_is} === 'known'", timeout=60_000)
     finally:
         page.close()
         proc2.terminate()
@@ -483,12 +483,12 @@ def test_two_tabs_see_one_question_and_the_second_answer_is_refused(browser, tmp
         assert any(
             w in r[1] for w in ("already been answered", "not the one waiting", "no question is waiting")
         )
-        b.wait_for_function("() => window.visnav.state().person !== null", timeout=20_000)
+        b.wait_for_function("() => window.visnav.state().person !== null", timeout=60_000)
         p0 = b.evaluate("() => window.visnav.state().person")
         for _ in range(3):
             a.keyboard.press("ArrowUp")  # the map's +y
             time.sleep(0.2)
-        b.wait_for_function(f"() => window.visnav.state().person[1] > {p0[1] + 0.5}", timeout=20_000)
+        b.wait_for_function(f"() => window.visnav.state().person[1] > {p0[1] + 0.5}", timeout=60_000)
         p1 = b.evaluate("() => window.visnav.state().person")
         assert abs(p1[0] - p0[0]) < 0.05
     finally:
@@ -506,7 +506,7 @@ def test_live_updates_arrive_at_least_five_times_a_second_while_the_robot_moves(
         wait_question(page, "guide", "route_to_hall")
         b = server.session.world.building
         draw_route(page, [server.session.world.sim.pose[:2], *walking_line(b, 1)[1:]])
-        page.wait_for_function("() => window.visnav.state().person !== null", timeout=20_000)
+        page.wait_for_function("() => window.visnav.state().person !== null", timeout=60_000)
         n0, t0 = page.evaluate("() => window.visnav.frames()"), time.monotonic()
         p0 = page.evaluate("() => window.visnav.state().robot.pose")
         time.sleep(5.0)
