@@ -5,10 +5,14 @@ The robot's algorithms see only these types; they never see the simulator or gro
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
+
+from visnav.trajectory import Trajectory
 
 
 def _check_same_length(name: str, n: int, **arrays: NDArray) -> None:
@@ -175,3 +179,84 @@ class ImageLog:
     def image_shape(self) -> tuple[int, int]:
         """``(H, W)`` of every image."""
         return (int(self.images.shape[1]), int(self.images.shape[2]))
+
+
+@dataclass(frozen=True)
+class CameraInfo:
+    """Camera intrinsics as a recording stores them (ROS ``sensor_msgs/CameraInfo``, ``plumb_bob``).
+
+    Attributes
+    ----------
+    width, height : int, image size [px].
+    K : ndarray of shape (3, 3), intrinsic matrix ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`` [px].
+    D : ndarray of shape (5,), plumb-bob distortion ``(k1, k2, p1, p2, k3)`` (zeros: none).
+    distortion_model : str, ``"plumb_bob"`` (the only model read here) or ``""`` for none.
+    """
+
+    width: int
+    height: int
+    K: NDArray[np.float64]
+    D: NDArray[np.float64] = field(default_factory=lambda: np.zeros(5))
+    distortion_model: str = "plumb_bob"
+
+    def __post_init__(self) -> None:
+        K = np.asarray(self.K, dtype=float).reshape(3, 3)
+        D = np.asarray(self.D, dtype=float).reshape(-1)
+        if D.size < 5:
+            D = np.concatenate([D, np.zeros(5 - D.size)])
+        if not (np.all(np.isfinite(K)) and np.all(np.isfinite(D))):
+            raise ValueError("CameraInfo.K and D must be finite")
+        if K[0, 0] <= 0 or K[1, 1] <= 0 or int(self.width) < 2 or int(self.height) < 2:
+            raise ValueError(f"CameraInfo needs fx, fy > 0 and a size >= 2 px, got K={K.tolist()}")
+        object.__setattr__(self, "K", K)
+        object.__setattr__(self, "D", D[:5] if not np.any(D[5:]) else D)
+        object.__setattr__(self, "width", int(self.width))
+        object.__setattr__(self, "height", int(self.height))
+
+    @property
+    def distorted(self) -> bool:
+        """Whether the images need undistorting (any non-zero distortion coefficient)."""
+        return bool(np.any(self.D != 0))
+
+
+@dataclass(frozen=True)
+class CameraFrame:
+    """One camera image as the robot received it: ``t_s`` [s], ``image`` grey uint8 ``(H, W)``.
+
+    ``truth`` is evaluation-only data a simulator attaches (what was really in view); an algorithm
+    never reads it, and a recording leaves it ``None``.
+    """
+
+    t_s: float
+    image: NDArray[np.uint8]
+    truth: object = None
+
+
+@runtime_checkable
+class SensorSource(Protocol):
+    """Any source of one robot's sensor data: the simulator, a ROS bag, a dataset's files, a live robot.
+
+    The robot side reads :meth:`odometry`, :meth:`scans`, :meth:`camera` with :meth:`frames`
+    (streamed: one image in memory at a time), :meth:`bearings` (a source with its own object detector,
+    such as MRCLAM's identified landmark sightings) and :meth:`start_pose` (the known start that fixes
+    the map frame). :meth:`ground_truth` and :meth:`landmarks_true` are for evaluation only. A method
+    whose data the source does not have returns ``None``.
+    """
+
+    name: str
+
+    def odometry(self) -> OdometryLog: ...
+
+    def scans(self) -> ScanLog | None: ...
+
+    def camera(self) -> CameraInfo | None: ...
+
+    def frames(self) -> Iterator[CameraFrame]: ...
+
+    def bearings(self) -> RangeBearingLog | None: ...
+
+    def start_pose(self) -> NDArray[np.float64]: ...
+
+    def ground_truth(self) -> Trajectory | None: ...
+
+    def landmarks_true(self) -> dict[int, NDArray[np.float64]] | None: ...
