@@ -50,6 +50,7 @@ from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
+from visnav.datasets.sources import delayed_odometry
 from visnav.errors import ConfigError
 from visnav.estimation import integrate_odometry, nees
 from visnav.eval import Report, covariance_ellipses, plot_errors_over_time, save_figure, trajectory_metrics
@@ -58,7 +59,7 @@ from visnav.eval.tum import write_tum
 from visnav.geometry import wrap_angle
 from visnav.io import save_json
 from visnav.pipelines.odometry import StageCallback, ignore_stage
-from visnav.sensors import OdometryLog
+from visnav.sensors import OdometryLog, RangeBearingLog, SensorSource
 from visnav.slam import (
     BearingOnlySlam,
     CalibratedOdometryModel,
@@ -81,8 +82,12 @@ __all__ = [
     "geometric_bearings",
     "pixel_bearings",
     "run_living_room_slam",
+    "database_from_photos",
+    "recognise_frames",
     "run_mrclam_slam",
     "slam_on_living_room",
+    "slam_on_mrclam",
+    "slam_on_stream",
 ]
 
 #: Per-source settings (the same for every run of a source; no per-sequence tuning).
@@ -151,6 +156,96 @@ class SlamRun:
 
 
 # ------------------------------------------------------------------------------------------- sources
+def database_from_photos(photos: Any) -> Any:
+    """The recogniser's database from frontal photos (``ObjectImage``-like: ``object_id``, ``image``,
+    ``centre_px``), the paper's Fig. 5b."""
+    from visnav.vision.recognition import ObjectDatabase
+
+    database = ObjectDatabase()
+    for obj in photos:
+        database.add(obj.object_id, obj.image, obj.centre_px)
+    return database
+
+
+def recognise_frames(
+    source: SensorSource,
+    database: Any,
+    *,
+    seed: int = 0,
+    camera_yaw_rad: float = 0.0,
+    on_frame: Any = None,
+    log: Any = None,
+) -> BearingStream:
+    """Recognise the database's objects in every frame of ``source`` (streamed) and return their bearings.
+
+    The frames are undistorted with the source's CameraInfo first (:class:`visnav.vision.undistort.
+    Undistorter`); bearings are in the robot frame (the camera's bearing plus ``camera_yaw_rad``, its
+    mounting). When a frame carries the simulator's visibility as ``truth``, recognition is evaluated
+    against it (recall over the well-visible posters, false detections = objects reported that are not in
+    view, bearing error of the true detections); otherwise only counts and times are reported.
+    ``log``: a :class:`visnav.eval.mcap_log.RunLog` that receives each frame with its detections.
+    """
+    from visnav.sim.camera import select_visible
+    from visnav.vision.recognition import ObjectRecognizer
+    from visnav.vision.undistort import Undistorter
+
+    info = source.camera()
+    if info is None:
+        raise ConfigError(f"{source.name}: no camera calibration (CameraInfo) for the frames")
+    undistort = Undistorter(info)
+    recognizer = ObjectRecognizer(database, undistort.camera, random_state=seed)
+    t_out, id_out, b_out = [], [], []
+    n_frames = n_visible = n_found = n_false = n_truth = 0
+    errors: list[float] = []
+    frame_ms: list[float] = []
+    frame_cpu_ms: list[float] = []  # CPU time of this process (all its threads): robust to a shared machine
+    for frame in source.frames():
+        n_frames += 1
+        image = undistort(frame.image)
+        t0, c0 = time.perf_counter(), time.process_time()
+        detections = recognizer.detect(image)  # robot side: pixels only
+        frame_ms.append(1e3 * (time.perf_counter() - t0))
+        frame_cpu_ms.append(1e3 * (time.process_time() - c0))
+        for d in detections:
+            t_out.append(frame.t_s)
+            id_out.append(d.object_id)
+            bearing = d.bearing_rad
+            b_out.append(float(wrap_angle(bearing + camera_yaw_rad)) if camera_yaw_rad else bearing)
+        if log is not None:
+            log.camera_frame(frame.t_s, image, detections, database)
+        if frame.truth is not None:  # evaluation only: the simulator's visibility of the posters
+            n_truth += 1
+            visibility = frame.truth
+            well_visible = select_visible(visibility, undistort.camera, 0.8, 20.0)
+            visible = {v.object_id: v.bearing_rad for v in well_visible}
+            in_view = {v.object_id: v.bearing_rad for v in visibility if v.facing and v.visible_fraction > 0}
+            n_visible += len(visible)
+            found = {d.object_id: d.bearing_rad for d in detections}
+            n_found += sum(1 for oid in visible if oid in found)
+            n_false += sum(1 for oid in found if oid not in in_view)
+            errors += [float(wrap_angle(found[o] - in_view[o])) for o in found if o in in_view]
+        if on_frame is not None:
+            on_frame(n_frames - 1)
+    stats: dict[str, Any] = {"n_frames": n_frames, "n_detections": len(t_out)}
+    if n_truth:
+        err = np.abs(np.asarray(errors))
+        stats.update({
+            "recall": n_found / n_visible if n_visible else 0.0,
+            "false_detections": n_false,
+            "false_detection_rate": n_false / max(len(t_out), 1),
+            "bearing_error_median_rad": float(np.median(err)) if err.size else 0.0,
+        })
+    stats.update({
+        "recognition_ms_median": float(np.median(frame_ms)) if frame_ms else 0.0,
+        "recognition_s_total": float(np.sum(frame_ms) / 1e3),
+        "recognition_cpu_ms_median": float(np.median(frame_cpu_ms)) if frame_cpu_ms else 0.0,
+        "recognition_cpu_s_total": float(np.sum(frame_cpu_ms) / 1e3),
+    })
+    return BearingStream(
+        np.asarray(t_out, float), np.asarray(id_out, np.int64), np.asarray(b_out, float), stats
+    )
+
+
 def pixel_bearings(
     sim: Any,
     *,
@@ -161,62 +256,18 @@ def pixel_bearings(
 ) -> BearingStream:
     """Render frames along the true trajectory (sim side) and recognise the posters (robot side).
 
-    The recogniser's database is built from frontal images of the posters (the paper's Fig. 5b).
-    Recognition is evaluated against the renderer's visibility (recall over the well-visible posters,
-    false detections = objects reported that are not in view, bearing error of the true detections).
+    The recogniser's database is built from frontal images of the posters (the paper's Fig. 5b); see
+    :func:`recognise_frames` for the evaluation against the renderer's visibility.
     """
-    from visnav.sim.camera import CameraRenderer, object_images, select_visible
-    from visnav.vision.recognition import ObjectDatabase, ObjectRecognizer
+    from visnav.sim.source import SimulatorSource
 
-    renderer = CameraRenderer(sim.world)
-    database = ObjectDatabase()
-    for obj in object_images(sim.world):
-        database.add(obj.object_id, obj.image, obj.centre_px)
-    recognizer = ObjectRecognizer(database, renderer.camera, random_state=seed)
-    rng = np.random.default_rng(seed)
-    times = _frame_times(sim.ground_truth, camera_rate_hz, max_time_s)
-    poses = sim.ground_truth.interpolate(times).poses
-    t_out, id_out, b_out = [], [], []
-    n_visible = n_found = n_false = 0
-    errors: list[float] = []
-    frame_ms: list[float] = []
-    frame_cpu_ms: list[float] = []  # CPU time of this process (all its threads): robust to a shared machine
-    for k, (t, pose) in enumerate(zip(times, poses, strict=True)):
-        image, visibility = renderer.render_with_truth(pose, rng)  # sim side
-        t0, c0 = time.perf_counter(), time.process_time()
-        detections = recognizer.detect(image)  # robot side: pixels only
-        frame_ms.append(1e3 * (time.perf_counter() - t0))
-        frame_cpu_ms.append(1e3 * (time.process_time() - c0))
-        for d in detections:
-            t_out.append(t)
-            id_out.append(d.object_id)
-            b_out.append(d.bearing_rad)
-        visible = {v.object_id: v.bearing_rad for v in select_visible(visibility, renderer.camera, 0.8, 20.0)}
-        in_view = {v.object_id: v.bearing_rad for v in visibility if v.facing and v.visible_fraction > 0}
-        n_visible += len(visible)
-        found = {d.object_id: d.bearing_rad for d in detections}
-        n_found += sum(1 for oid in visible if oid in found)
-        n_false += sum(1 for oid in found if oid not in in_view)
-        errors += [float(wrap_angle(found[o] - in_view[o])) for o in found if o in in_view]
-        if on_frame is not None:
-            on_frame(k, len(times))
-    err = np.abs(np.asarray(errors))
-    stats = {
-        "n_frames": len(times),
-        "camera_rate_hz": camera_rate_hz,
-        "n_detections": len(t_out),
-        "recall": n_found / n_visible if n_visible else 0.0,
-        "false_detections": n_false,
-        "false_detection_rate": n_false / max(len(t_out), 1),
-        "bearing_error_median_rad": float(np.median(err)) if err.size else 0.0,
-        "recognition_ms_median": float(np.median(frame_ms)) if frame_ms else 0.0,
-        "recognition_s_total": float(np.sum(frame_ms) / 1e3),
-        "recognition_cpu_ms_median": float(np.median(frame_cpu_ms)) if frame_cpu_ms else 0.0,
-        "recognition_cpu_s_total": float(np.sum(frame_cpu_ms) / 1e3),
-    }
-    return BearingStream(
-        np.asarray(t_out, float), np.asarray(id_out, np.int64), np.asarray(b_out, float), stats
+    source = SimulatorSource(sim, camera_rate_hz=camera_rate_hz, seed=seed, max_time_s=max_time_s)
+    stream = recognise_frames(
+        source, database_from_photos(source.object_photos()), seed=seed,
+        on_frame=None if on_frame is None else (lambda k: on_frame(k, len(source.times_s))),
     )
+    stats = {"n_frames": stream.stats["n_frames"], "camera_rate_hz": camera_rate_hz, **stream.stats}
+    return BearingStream(stream.t_s, stream.object_id, stream.bearing_rad, stats)
 
 
 def geometric_bearings(
@@ -226,61 +277,25 @@ def geometric_bearings(
     sigma_rad: float = 0.003,
     seed: int = 0,
     max_time_s: float | None = None,
-    fov_deg: float = 56.0,
-    max_range_m: float = 8.0,
-    max_incidence_deg: float = 70.0,
+    **visibility: float,
 ) -> BearingStream:
-    """True bearings of the posters in view plus Gaussian noise (no rendering): a fast stand-in for pixels.
+    """True bearings of the posters in view plus Gaussian noise (no rendering): a fast stand-in for pixels
+    (:func:`visnav.sim.source.geometric_bearings`)."""
+    from visnav.sim.source import frame_times
+    from visnav.sim.source import geometric_bearings as true_plus_noise
 
-    A poster is seen when its centre is within ``fov_deg / 2`` of the optical axis, within
-    ``max_range_m``, faces the camera at less than ``max_incidence_deg`` and no wall or furniture edge
-    crosses the line of sight.
-    """
-    from visnav.geometry import segment_intersection
-
-    rng = np.random.default_rng(seed)
-    world = sim.world
-    times = _frame_times(sim.ground_truth, camera_rate_hz, max_time_s)
-    poses = sim.ground_truth.interpolate(times).poses
-    centres = world.object_centres_xy()
-    ids = world.object_ids()
-    normals = np.array([o.normal_xy for o in world.visual_objects])
-    # what blocks the view of a poster hung ~1 m high from a camera 0.8 m high: walls and tall furniture
-    tall = [f.edges() for f in world.furniture if f.height_m >= 0.75]
-    obstacles = np.vstack([world.walls, *tall])
-    half_fov = np.deg2rad(fov_deg) / 2
-    t_out, id_out, b_out = [], [], []
-    for t, pose in zip(times, poses, strict=True):
-        d = centres - pose[:2]
-        rng_m = np.hypot(d[:, 0], d[:, 1])
-        bearing = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - pose[2])
-        facing = -(d * normals).sum(axis=1) / np.maximum(rng_m, 1e-9) > np.cos(np.deg2rad(max_incidence_deg))
-        for i in np.flatnonzero((np.abs(bearing) < half_fov) & (rng_m < max_range_m) & facing):
-            # shorten the sight line a little so the poster's own wall does not occlude it
-            end = pose[:2] + d[i] * (1 - 0.05 / rng_m[i])
-            sight = np.concatenate([pose[:2], end])
-            if any(segment_intersection(sight, seg) is not None for seg in obstacles):
-                continue
-            t_out.append(t)
-            id_out.append(int(ids[i]))
-            b_out.append(float(wrap_angle(bearing[i] + sigma_rad * rng.standard_normal())))
-    stats = {
-        "n_frames": len(times),
-        "camera_rate_hz": camera_rate_hz,
-        "n_detections": len(t_out),
-        "bearing_sigma_rad": sigma_rad,
-        "source": "geometry",
-    }
-    return BearingStream(
-        np.asarray(t_out, float), np.asarray(id_out, np.int64), np.asarray(b_out, float), stats
+    log = true_plus_noise(
+        sim, camera_rate_hz=camera_rate_hz, sigma_rad=sigma_rad, seed=seed, max_time_s=max_time_s,
+        **visibility,
     )
+    return _stream_of(log, {
+        "n_frames": len(frame_times(sim.ground_truth, camera_rate_hz, max_time_s)),
+        "camera_rate_hz": camera_rate_hz, "bearing_sigma_rad": sigma_rad, "source": "geometry",
+    })
 
 
-def _frame_times(truth: Trajectory, rate_hz: float, max_time_s: float | None) -> FloatArray:
-    if not rate_hz > 0:
-        raise ConfigError(f"camera_rate_hz ({rate_hz!r}) must be > 0")
-    t_end = truth.t_s[-1] if max_time_s is None else min(truth.t_s[-1], truth.t_s[0] + max_time_s)
-    return np.arange(truth.t_s[0], t_end, 1.0 / rate_hz)
+def _stream_of(log: RangeBearingLog, stats: dict[str, Any]) -> BearingStream:
+    return BearingStream(log.t_s, log.subject, log.bearing_rad, {**stats, "n_detections": len(log)})
 
 
 # ------------------------------------------------------------------------------------------- SLAM runs
@@ -320,6 +335,74 @@ def _run_from_known_start(
     )
 
 
+def slam_on_stream(
+    source: SensorSource,
+    stream: BearingStream,
+    *,
+    source_defaults: dict[str, Any],
+    init_mode: str = "inverse-depth",
+    seed: int = 0,
+    slam_options: dict[str, Any] | None = None,
+    with_recognition: bool = True,
+) -> SlamRun:
+    """Bearing-only SLAM on any source's odometry and a bearing stream, from its known start pose; the
+    source's ground truth (if any) enters only the evaluation afterwards (no files).
+
+    ``with_recognition``: the real-time factors include the recognition time of ``stream.stats``
+    (``realtime_factor``, ``realtime_factor_slam_only``, ``realtime_factor_cpu``); otherwise only
+    ``realtime_factor`` of the filter. Without landmark truth the landmark errors are left out; without
+    ground truth only the map is evaluated (:func:`map_only_metrics`).
+    """
+    odo = source.odometry()
+    slam = make_slam(source_defaults, init_mode, **dict(slam_options or {}))
+    start = source.start_pose()  # the known start pose defines the map frame
+    result = _run_from_known_start(slam, odo, stream.t_s, stream.object_id, stream.bearing_rad, start, seed)
+    odom_traj = integrate_odometry(odo, start)
+    lm_true = source.landmarks_true() or {}
+    truth_full = source.ground_truth()
+    if truth_full is not None:
+        result, odom_traj = _within(result, odom_traj, truth_full)
+        truth = truth_full.interpolate(result.trajectory.t_s)
+        metrics = evaluate_slam(result, truth, odom_traj, lm_true)
+    else:
+        truth = result.trajectory
+        metrics = map_only_metrics(result, lm_true)
+    if not lm_true:
+        metrics = {k: v for k, v in metrics.items() if not k.startswith("landmark_rmse")}
+    if with_recognition:
+        duration = float(truth.duration_s)
+        wall = result.wall_time_s
+        processing = wall + float(stream.stats.get("recognition_s_total", 0.0))
+        metrics["realtime_factor"] = duration / processing if processing > 0 else 0.0
+        metrics["realtime_factor_slam_only"] = duration / wall if wall > 0 else 0.0
+        cpu = wall + float(stream.stats.get("recognition_cpu_s_total", 0.0))
+        # the same ratio with the recognition's process CPU time (the SLAM part stays wall time)
+        metrics["realtime_factor_cpu"] = duration / cpu if cpu > 0 else 0.0
+        metrics["recognition"] = stream.stats
+    else:
+        metrics["realtime_factor"] = float(result.trajectory.duration_s / max(result.wall_time_s, 1e-9))
+    return SlamRun(result, truth, odom_traj, lm_true, metrics, {})
+
+
+def _within(result: SlamResult, odom_traj: Trajectory, truth: Trajectory) -> tuple[SlamResult, Trajectory]:
+    """The result and the odometry path cut to the ground truth's time span (unchanged when inside it)."""
+    t = result.trajectory.t_s
+    if t[0] >= truth.t_s[0] and t[-1] <= truth.t_s[-1]:
+        return result, odom_traj
+    from dataclasses import replace
+
+    keep = (t >= truth.t_s[0]) & (t <= truth.t_s[-1])
+    if keep.sum() < 2:
+        raise ConfigError("the ground truth does not overlap the odometry: nothing to evaluate")
+    clipped = replace(
+        result,
+        trajectory=Trajectory(t[keep], result.trajectory.poses[keep]),
+        pose_covs=result.pose_covs[keep],
+        robot_extra=result.robot_extra[keep],
+    )
+    return clipped, odom_traj.slice_time(truth.t_s[0], truth.t_s[-1])
+
+
 def slam_on_living_room(
     *,
     seed: int = 0,
@@ -333,6 +416,7 @@ def slam_on_living_room(
 ) -> tuple[Any, BearingStream, SlamRun]:
     """Simulate, observe and run the SLAM on the living room; returns ``(sim, bearings, run)`` (no files)."""
     from visnav.sim import run_living_room
+    from visnav.sim.source import SimulatorSource
 
     on_stage("simulating the living room")
     sim = run_living_room(seed=seed, laps=laps)
@@ -344,29 +428,15 @@ def slam_on_living_room(
     else:
         raise ConfigError(f"bearings ({bearings!r}) must be 'pixels' or 'geometry'")
     on_stage(f"bearing-only SLAM ({init_mode})")
-    odo = sim.odometry
-    if max_time_s is not None:
-        keep = odo.t_s <= odo.t_s[0] + max_time_s
-        odo = OdometryLog(odo.t_s[keep], odo.v_mps[keep], odo.omega_radps[keep])
     options = dict(slam_options or {})
     if bearings == "pixels":
         options.setdefault("bearing_sigma_rad", LIVING_ROOM_DEFAULTS["pixel_bearing_sigma_rad"])
-    slam = make_slam(LIVING_ROOM_DEFAULTS, init_mode, **options)
-    start = sim.ground_truth.poses[0]  # the known start pose defines the map frame
-    result = _run_from_known_start(slam, odo, stream.t_s, stream.object_id, stream.bearing_rad, start, seed)
-    truth = sim.ground_truth.interpolate(result.trajectory.t_s)
-    odom_traj = integrate_odometry(odo, start)
-    lm_true = {int(o.object_id): o.centre_xy for o in sim.world.visual_objects}
-    metrics = evaluate_slam(result, truth, odom_traj, lm_true)
-    duration = float(truth.duration_s)
-    processing = result.wall_time_s + float(stream.stats.get("recognition_s_total", 0.0))
-    metrics["realtime_factor"] = duration / processing if processing > 0 else 0.0
-    metrics["realtime_factor_slam_only"] = duration / result.wall_time_s if result.wall_time_s > 0 else 0.0
-    cpu = result.wall_time_s + float(stream.stats.get("recognition_cpu_s_total", 0.0))
-    # the same ratio with the recognition's process CPU time (the SLAM part stays wall time)
-    metrics["realtime_factor_cpu"] = duration / cpu if cpu > 0 else 0.0
-    metrics["recognition"] = stream.stats
-    metrics["scenario"] = {
+    source = SimulatorSource(sim, camera_rate_hz=camera_rate_hz, seed=seed, max_time_s=max_time_s)
+    run = slam_on_stream(
+        source, stream, source_defaults=LIVING_ROOM_DEFAULTS, init_mode=init_mode, seed=seed,
+        slam_options=options,
+    )
+    run.metrics["scenario"] = {
         "world": "living-room",
         "seed": seed,
         "laps": laps,
@@ -374,7 +444,6 @@ def slam_on_living_room(
         "bearings": bearings,
         "camera_rate_hz": camera_rate_hz,
     }
-    run = SlamRun(result, truth, odom_traj, lm_true, metrics, {})
     return sim, stream, run
 
 
@@ -670,60 +739,30 @@ def slam_on_mrclam(
 ) -> SlamRun:
     """Bearing-only SLAM on one MRCLAM robot (no files). Needs the robot's ground truth for the start pose
     and the evaluation; without it (Dataset 1 as stored here) only the map is evaluated."""
-    from visnav.datasets import load_mrclam
+    from visnav.datasets.sources import MrclamSource
 
     on_stage(f"loading MRCLAM robot {robot}")
-    seq = load_mrclam(sequence_dir, robot)
-    odo = seq.odometry
-    meas = seq.landmark_measurements
     opts = dict(slam_options or {})
-    delay = float(opts.pop("command_delay_s", MRCLAM_DEFAULTS["command_delay_s"]))
-    if delay:  # commanded velocities take effect ~delay later
-        odo = delayed_odometry(odo, delay)
-    v_scale, w_scale = opts.pop("odometry_scale", MRCLAM_DEFAULTS["odometry_scale"])
-    if (v_scale, w_scale) != (1.0, 1.0):
-        odo = OdometryLog(odo.t_s, v_scale * odo.v_mps, w_scale * odo.omega_radps)
-    if max_time_s is not None:
-        keep = odo.t_s <= odo.t_s[0] + max_time_s
-        odo = OdometryLog(odo.t_s[keep], odo.v_mps[keep], odo.omega_radps[keep])
-        meas = meas.select(meas.t_s <= odo.t_s[-1])
-    if seq.ground_truth is not None:
-        start = seq.ground_truth.interpolate([odo.t_s[0]]).poses[0]
-    else:
-        start = np.zeros(3)
+    source = MrclamSource(
+        sequence_dir, robot, max_time_s=max_time_s,
+        command_delay_s=float(opts.pop("command_delay_s", MRCLAM_DEFAULTS["command_delay_s"])),
+        odometry_scale=opts.pop("odometry_scale", MRCLAM_DEFAULTS["odometry_scale"]),
+    )
+    meas = source.bearings()
     on_stage(f"bearing-only SLAM ({init_mode})")
-    slam = make_slam(MRCLAM_DEFAULTS, init_mode, **opts)
-    result = _run_from_known_start(slam, odo, meas.t_s, meas.subject, meas.bearing_rad, start, seed)
-    odom_traj = integrate_odometry(odo, start)
-    lm_true = {int(k): np.array(v) for k, v in seq.landmarks.items()}
-    if seq.ground_truth is not None:
-        truth = seq.ground_truth.interpolate(result.trajectory.t_s)
-        metrics = evaluate_slam(result, truth, odom_traj, lm_true)
-    else:
-        truth = result.trajectory
-        metrics = map_only_metrics(result, lm_true)
-    metrics["realtime_factor"] = float(result.trajectory.duration_s / max(result.wall_time_s, 1e-9))
-    metrics["sequence"] = {
+    stream = BearingStream(meas.t_s, meas.subject, meas.bearing_rad, {"n_detections": len(meas)})
+    run = slam_on_stream(
+        source, stream, source_defaults=MRCLAM_DEFAULTS, init_mode=init_mode, seed=seed, slam_options=opts,
+        with_recognition=False,
+    )
+    run.metrics["sequence"] = {
         "folder": str(sequence_dir),
         "robot": robot,
-        "has_ground_truth": seq.ground_truth is not None,
+        "has_ground_truth": source.ground_truth() is not None,
         "n_bearings": len(meas),
-        "duration_s": float(result.trajectory.duration_s),
+        "duration_s": float(run.result.trajectory.duration_s),
     }
-    return SlamRun(result, truth, odom_traj, lm_true, metrics, {})
-
-
-def delayed_odometry(odo: OdometryLog, delay_s: float) -> OdometryLog:
-    """The command log as executed ``delay_s`` later: same first time stamp (standing still until the
-    first command arrives), every command held from ``t + delay_s``; the span is unchanged."""
-    t = odo.t_s
-    shifted = t + delay_s
-    keep = shifted < t[-1]
-    t_new = np.concatenate([[t[0]], shifted[keep], [t[-1]]])
-    v = np.concatenate([[0.0], odo.v_mps[keep], [0.0]])
-    w = np.concatenate([[0.0], odo.omega_radps[keep], [0.0]])
-    ok = np.concatenate([np.diff(t_new) > 0, [True]])
-    return OdometryLog(t_new[ok], v[ok], w[ok])
+    return run
 
 
 def map_only_metrics(result: SlamResult, landmarks_true: dict[int, FloatArray]) -> dict[str, Any]:

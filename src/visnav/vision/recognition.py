@@ -234,7 +234,7 @@ class ObjectDatabase:
 
     Attributes
     ----------
-    object_ids_ : ndarray of shape (L,), int64
+    object_ids_ : ndarray of shape (L,), int64 -- one per photo (an id repeats for several photos)
     centres_px_ : ndarray of shape (L, 2) -- centre ``(x, y)`` of each object in its image [px]
     keypoints_xy_ : ndarray of shape (N, 2), float32 -- all keypoints, in their object's image [px]
     descriptors_ : ndarray of shape (N, 128), float32
@@ -277,14 +277,20 @@ class ObjectDatabase:
     def upright(self) -> bool:
         return self.extractor.upright
 
-    def add(self, object_id: int, image: ArrayLike, centre_px: ArrayLike) -> ObjectDatabase:
+    def add(
+        self, object_id: int, image: ArrayLike, centre_px: ArrayLike, *, another_photo: bool = False
+    ) -> ObjectDatabase:
         """Add an object from a grey uint8 image of it and its centre ``(x, y)`` in that image [px].
 
-        Raises ConfigError for a duplicate id, a bad image, a centre that is not finite, or an image
-        without SIFT keypoints (too plain to be recognised).
+        ``another_photo``: the id may already be in the database; this image is one more photo of that
+        object (another entry: its features do not compete with the other photos' in the ratio test, and
+        the recogniser reports the object once, from the photo that matches best).
+
+        Raises ConfigError for a duplicate id (without ``another_photo``), a bad image, a centre that is
+        not finite, or an image without SIFT keypoints (too plain to be recognised).
         """
         oid = int(object_id)
-        if oid in set(self.object_ids_.tolist()):
+        if not another_photo and oid in set(self.object_ids_.tolist()):
             raise ConfigError(f"object_id {oid} is already in the database")
         c = np.asarray(centre_px, dtype=float).reshape(-1)
         if c.shape != (2,) or not np.all(np.isfinite(c)):
@@ -663,7 +669,9 @@ class ObjectRecognizer:
         far = ((xy - xy[:, :1]) ** 2).sum(axis=2) > self.same_feature_px**2
         # one object's features in another simulated tilt are copies, not rivals (their positions,
         # mapped back from a compressed image, scatter by more than same_feature_px)
-        rival = (owner != owner[:, :1]) | (far & (view == view[:, :1]))
+        # photos of one object (several database entries with its id) are not rivals either
+        oid = self.database.object_ids_[owner]
+        rival = (oid != oid[:, :1]) | (far & (view == view[:, :1]) & (owner == owner[:, :1]))
         rival[:, -1] = True  # fallback: the k-th distance
         second = dist[np.arange(len(rows)), np.argmax(rival, axis=1)]
         keep = dist[:, 0] < self.ratio * second
@@ -693,6 +701,9 @@ class ObjectRecognizer:
             if det is not None:
                 out.append(det)
         out.sort(key=lambda d: -d.confidence)
+        if len(db.object_ids_) != len(set(db.object_ids_.tolist())):  # several photos of an object: the best
+            seen: set[int] = set()
+            out = [d for d in out if not (d.object_id in seen or seen.add(d.object_id))]
         return out
 
     def _verify(self, obj: int, xy: NDArray, uv: NDArray, rng: np.random.Generator) -> Detection | None:
