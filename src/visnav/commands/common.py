@@ -141,3 +141,39 @@ def print_summary(folder: Path, lines: Mapping[str, object]) -> None:
             f"{key:<36} {value:.4g}" if isinstance(value, float) else f"{key:<36} {value}", markup=False
         )
     console.print(f"run folder: {folder}", markup=False)
+
+
+LogOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--log",
+        help="Also write the run for a viewer: a Foxglove MCAP log (FILE.mcap; visnav.eval.mcap_log).",
+        dir_okay=False,
+    ),
+]
+RerunOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--rerun",
+        help="Also write the run as a rerun recording (FILE.rrd; needs visnav[viz]).",
+        dir_okay=False,
+    ),
+]
+
+
+def check_log(log: Path | None, rerun: Path | None = None) -> None:
+    """Fail early on a ``--log`` / ``--rerun`` path that cannot be written (wrong suffix, a folder)."""
+    from visnav.errors import ConfigError
+
+    for flag, path, suffix in (("--log", log, ".mcap"), ("--rerun", rerun, ".rrd")):
+        if path is None:
+            continue
+        if path.suffix.lower() != suffix:
+            raise ConfigError(f"{flag} {path}: must end in {suffix}")
+        if path.is_dir():
+            raise ConfigError(f"{flag} {path}: is a folder, expected a file")
+        parent = path.expanduser().absolute().parent
+        while not parent.exists():
+            parent = parent.parent
+        if not os.access(parent, os.W_OK):
+            raise ConfigError(f"{flag} {path}: {parent} is not writable")

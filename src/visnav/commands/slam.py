@@ -8,9 +8,12 @@ from typing import Annotated
 import typer
 
 from visnav.commands.common import (
+    LogOption,
     OutOption,
     OverwriteOption,
+    RerunOption,
     SeedOption,
+    check_log,
     check_out,
     command_run,
     print_summary,
@@ -25,6 +28,38 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
     def slam(
         world: Annotated[str | None, typer.Option(help="Simulated world: 'living-room'.")] = None,
         dataset: Annotated[str | None, typer.Option(help="Recorded dataset: 'mrclam'.")] = None,
+        bag: Annotated[
+            Path | None,
+            typer.Option(help="A ROS bag (.bag, .db3, .mcap) with camera images and odometry, e.g. from "
+                         "`visnav sim record`."),
+        ] = None,
+        objects: Annotated[
+            Path | None,
+            typer.Option(help="With --bag: the object folder to recognise (`visnav objects add`; "
+                         "default: <bag>.objects beside the bag)."),
+        ] = None,
+        image_topic: Annotated[str, typer.Option("--image-topic", help="With --bag: Image or "
+                                                 "CompressedImage topic.")] = "/camera/image_raw",
+        odom_topic: Annotated[str, typer.Option("--odom-topic", help="With --bag: nav_msgs/Odometry "
+                                                "topic.")] = "/odom",
+        camera_info_topic: Annotated[
+            str | None, typer.Option("--camera-info-topic", help="With --bag: CameraInfo topic "
+                                     "(default /camera/camera_info).")
+        ] = None,
+        camera: Annotated[
+            Path | None, typer.Option("--camera", help="With --bag: camera calibration YAML instead of "
+                                      "--camera-info-topic (ROS camera_calibration format).")
+        ] = None,
+        truth_topic: Annotated[
+            str | None, typer.Option("--truth-topic", help="With --bag: ground-truth nav_msgs/Odometry "
+                                     "topic, for evaluation only (default /ground_truth/odom if present).")
+        ] = None,
+        scan_topic: Annotated[
+            str | None, typer.Option("--scan-topic", help="With --bag: LaserScan topic for the grid "
+                                     "(default /scan if present).")
+        ] = None,
+        log: LogOption = None,
+        rerun: RerunOption = None,
         robot: Annotated[int, typer.Option(min=1, help="MRCLAM robot number.")] = 1,
         sequence: Annotated[
             Path | None, typer.Option(help="MRCLAM folder (default: $VISNAV_DATA/MRCLAM_Dataset6).")
@@ -69,8 +104,8 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
 
         if init_mode not in INIT_MODES:
             raise ConfigError(f"--init-mode ({init_mode!r}) must be one of: {', '.join(INIT_MODES)}")
-        if (world is None) == (dataset is None):
-            raise ConfigError("give exactly one of --world living-room or --dataset mrclam")
+        if sum(x is not None for x in (world, dataset, bag)) != 1:
+            raise ConfigError("give exactly one of --world living-room, --dataset mrclam or --bag FILE")
         if estimator not in ("ekf", "smoother"):
             raise ConfigError(f"--estimator ({estimator!r}) must be one of: ekf, smoother")
         if bearings not in ("pixels", "geometry"):
@@ -80,6 +115,23 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             "laps": laps, "bearings": bearings, "camera_rate_hz": camera_rate_hz, "max_time_s": max_time,
             "calibrate": calibrate, "estimator": estimator,
         }
+        check_log(log, rerun)
+        if bag is not None:
+            if estimator != "ekf":
+                raise ConfigError("--bag runs with --estimator ekf (the smoother is not wired to bags yet)")
+            config.update({
+                "bag": bag, "objects": objects, "image_topic": image_topic, "odom_topic": odom_topic,
+                "camera_info_topic": camera_info_topic, "camera": camera, "truth_topic": truth_topic,
+                "scan_topic": scan_topic,
+            })
+            metrics, folder = _bag_slam(
+                bag, objects, image_topic, odom_topic, camera_info_topic, camera, truth_topic, scan_topic,
+                init_mode, calibrate, seed, out, overwrite, config, log, rerun,
+            )
+            print_summary(folder, {k: metrics[k] for k in SUMMARY_KEYS if k in metrics})
+            return
+        if estimator == "smoother" and (log is not None or rerun is not None):
+            raise ConfigError("--log / --rerun are not wired into --estimator smoother yet")
         if estimator == "smoother":
             metrics, folder = _smoother(
                 world, dataset, robot, sequence, laps, bearings, camera_rate_hz, max_time, seed, out,
@@ -90,6 +142,7 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         if world is not None:
             if world != "living-room":
                 raise ConfigError(f"--world ({world!r}) must be: living-room")
+            from visnav.eval.mcap_log import open_log
             from visnav.pipelines.slam import run_living_room_slam
 
             name = f"slam-living-room-{init_mode}"
@@ -97,6 +150,7 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             with (
                 command_run(out, name, overwrite=overwrite, seed=seed, config=config) as folder,
                 stages(total=5) as on_stage,
+                open_log(log, rerun) as run_log,
             ):
                 metrics = run_living_room_slam(
                     folder,
@@ -109,9 +163,11 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
                     max_time_s=max_time,
                     on_stage=on_stage,
                     calibration=calibrate,
+                    log=run_log,
                 )
                 report.write(folder / "report.html")
         else:
+            from visnav.eval.mcap_log import open_log
             from visnav.pipelines.slam import run_mrclam_slam
 
             folder_in = _mrclam_folder(dataset, sequence)
@@ -121,6 +177,7 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             with (
                 command_run(out, name, overwrite=overwrite, seed=seed, config=config) as folder,
                 stages(total=3) as on_stage,
+                open_log(log, rerun) as run_log,
             ):
                 metrics = run_mrclam_slam(
                     folder,
@@ -132,6 +189,7 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
                     max_time_s=max_time,
                     on_stage=on_stage,
                     calibration=calibrate,
+                    log=run_log,
                 )
                 report.write(folder / "report.html")
         print_summary(folder, {k: metrics[k] for k in SUMMARY_KEYS if k in metrics})
@@ -207,6 +265,69 @@ def _smoother(
                 folder, report, folder_in, robot, max_time_s=max_time, on_stage=on_stage
             )
             report.write(folder / "report.html")
+    return metrics, folder
+
+
+def _bag_slam(
+    bag: Path,
+    objects: Path | None,
+    image_topic: str,
+    odom_topic: str,
+    camera_info_topic: str | None,
+    camera: Path | None,
+    truth_topic: str | None,
+    scan_topic: str | None,
+    init_mode: str,
+    calibrate: bool | None,
+    seed: int,
+    out: Path | None,
+    overwrite: bool,
+    config: dict,
+    log: Path | None,
+    rerun: Path | None,
+) -> tuple[dict, Path]:
+    """``--bag``: SLAM on a recording (:func:`visnav.pipelines.slam.run_bag_slam`), inputs checked first."""
+    from visnav.datasets.bags import BagSource, open_bag, read_camera_yaml
+    from visnav.datasets.objects import load_object_database
+    from visnav.errors import ConfigError, require_dir
+    from visnav.eval import Report
+    from visnav.eval.mcap_log import open_log
+    from visnav.pipelines.record import objects_folder_for
+    from visnav.pipelines.slam import run_bag_slam
+
+    name = f"slam-bag-{bag.stem}-{init_mode}"
+    check_out(out, name, overwrite)
+    if camera is not None and camera_info_topic is not None:
+        raise ConfigError("give --camera-info-topic or --camera, not both")
+    objects_dir = require_dir(objects if objects is not None else objects_folder_for(bag), "object folder",
+                              "--objects")
+    info = read_camera_yaml(camera) if camera is not None else None
+    with open_bag(bag, flag="--bag") as reader:  # optional topics: the defaults only when the bag has them
+        topics = reader.topics()
+    default_truth = "/ground_truth/odom" if "/ground_truth/odom" in topics else None
+    truth = truth_topic if truth_topic is not None else default_truth
+    scan = scan_topic if scan_topic is not None else ("/scan" if "/scan" in topics else None)
+    landmarks = "/ground_truth/landmarks" if "/ground_truth/landmarks" in topics else None
+    source = BagSource(
+        bag, odom_topic=odom_topic, image_topic=image_topic,
+        camera_info_topic=None if info is not None else (camera_info_topic or "/camera/camera_info"),
+        camera=info, scan_topic=scan, truth_topic=truth, landmarks_topic=landmarks,
+        flags={"odom_topic": "--odom-topic", "image_topic": "--image-topic", "camera_info_topic":
+               "--camera-info-topic", "truth_topic": "--truth-topic", "scan_topic": "--scan-topic"},
+    )
+    database, names = load_object_database(objects_dir)
+    source.camera()  # a missing or bad CameraInfo fails here, before the run folder exists
+    report = Report(f"visnav slam: {bag.name}, init {init_mode}")
+    with (
+        command_run(out, name, overwrite=overwrite, seed=seed, config=config) as folder,
+        stages(total=5) as on_stage,
+        open_log(log, rerun, origin_ns=source.origin_ns) as run_log,
+    ):
+        metrics = run_bag_slam(
+            folder, report, source, database, init_mode=init_mode, seed=seed, calibration=calibrate,
+            on_stage=on_stage, log=run_log, names=names,
+        )
+        report.write(folder / "report.html")
     return metrics, folder
 
 

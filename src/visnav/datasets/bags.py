@@ -63,6 +63,7 @@ __all__ = [
     "odometry_arrays",
     "open_bag",
     "planar_mount",
+    "read_camera_yaml",
     "to_grey",
     "yaw_of_quaternion",
 ]
@@ -615,6 +616,49 @@ def navsat_arrays(messages: Iterable[BagMessage], origin_ns: int) -> dict[str, F
     out = {k: np.asarray(v, float) for k, v in cols.items() if k != "std"}
     out["horizontal_std_m"] = np.asarray(cols["std"], float)
     return out
+
+
+def read_camera_yaml(path: str | Path) -> CameraInfo:
+    """A camera calibration file as ROS's ``camera_calibration`` writes it (``image_width``,
+    ``image_height``, ``camera_matrix.data`` (9), ``distortion_model``, ``distortion_coefficients.data``).
+
+    Raises DataFormatError naming the file and the field for a missing or malformed entry.
+    """
+    import yaml
+
+    p = Path(path)
+    if not p.is_file():
+        raise DataNotFoundError(f"--camera {p}: not found (camera calibration YAML)")
+    try:
+        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise DataFormatError(p, f"not valid YAML ({_short(exc)})") from None
+    if not isinstance(data, dict):
+        raise DataFormatError(p, "expected a mapping with image_width, image_height, camera_matrix")
+
+    def field(name: str, n: int | None = None) -> Any:
+        value = data.get(name)
+        if value is None:
+            raise DataFormatError(p, f"missing field {name}")
+        if n is None:
+            return value
+        values = value.get("data") if isinstance(value, dict) else value
+        try:
+            arr = np.asarray(values, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise DataFormatError(p, f"{name}: expected {n} numbers") from None
+        if arr.size != n or not np.all(np.isfinite(arr)):
+            raise DataFormatError(p, f"{name}: expected {n} finite numbers, got {arr.size}")
+        return arr
+
+    model = str(data.get("distortion_model", "plumb_bob"))
+    D = field("distortion_coefficients", 5) if "distortion_coefficients" in data else np.zeros(5)
+    if model not in ("plumb_bob", "") and np.any(D != 0):
+        raise DataFormatError(p, f"distortion_model {model!r}: only plumb_bob is read")
+    try:
+        return CameraInfo(int(field("image_width")), int(field("image_height")), field("camera_matrix", 9), D)
+    except (TypeError, ValueError) as exc:
+        raise DataFormatError(p, str(exc)) from None
 
 
 # --------------------------------------------------------------------------------- the source

@@ -83,7 +83,10 @@ __all__ = [
     "pixel_bearings",
     "run_living_room_slam",
     "database_from_photos",
+    "log_slam_run",
     "recognise_frames",
+    "run_bag_slam",
+    "slam_on_bag",
     "run_mrclam_slam",
     "slam_on_living_room",
     "slam_on_mrclam",
@@ -183,7 +186,8 @@ def recognise_frames(
     mounting). When a frame carries the simulator's visibility as ``truth``, recognition is evaluated
     against it (recall over the well-visible posters, false detections = objects reported that are not in
     view, bearing error of the true detections); otherwise only counts and times are reported.
-    ``log``: a :class:`visnav.eval.mcap_log.RunLog` that receives each frame with its detections.
+    ``log``: a :class:`visnav.eval.mcap_log.RunLog` that receives each frame with its detections'
+    outlines.
     """
     from visnav.sim.camera import select_visible
     from visnav.vision.recognition import ObjectRecognizer
@@ -211,8 +215,9 @@ def recognise_frames(
             id_out.append(d.object_id)
             bearing = d.bearing_rad
             b_out.append(float(wrap_angle(bearing + camera_yaw_rad)) if camera_yaw_rad else bearing)
-        if log is not None:
-            log.camera_frame(frame.t_s, image, detections, database)
+        if log:
+            log.image("/camera/image", frame.t_s, image, outlines=[_outline(database, d) for d in detections],
+                      labels=[str(d.object_id) for d in detections])
         if frame.truth is not None:  # evaluation only: the simulator's visibility of the posters
             n_truth += 1
             visibility = frame.truth
@@ -246,6 +251,14 @@ def recognise_frames(
     )
 
 
+def _outline(database: Any, detection: Any) -> FloatArray:
+    """The detected object's photo outline mapped into the frame by the detection's affine, (4, 2) px."""
+    index = int(np.flatnonzero(database.object_ids_ == detection.object_id)[0])
+    h, w = database.images_[index].shape[:2]
+    corners = np.array([[0.0, 0.0], [w - 1.0, 0.0], [w - 1.0, h - 1.0], [0.0, h - 1.0]])
+    return corners @ detection.affine[:, :2].T + detection.affine[:, 2]
+
+
 def pixel_bearings(
     sim: Any,
     *,
@@ -253,6 +266,7 @@ def pixel_bearings(
     seed: int = 0,
     max_time_s: float | None = None,
     on_frame: Any = None,
+    log: Any = None,
 ) -> BearingStream:
     """Render frames along the true trajectory (sim side) and recognise the posters (robot side).
 
@@ -265,6 +279,7 @@ def pixel_bearings(
     stream = recognise_frames(
         source, database_from_photos(source.object_photos()), seed=seed,
         on_frame=None if on_frame is None else (lambda k: on_frame(k, len(source.times_s))),
+        log=log,
     )
     stats = {"n_frames": stream.stats["n_frames"], "camera_rate_hz": camera_rate_hz, **stream.stats}
     return BearingStream(stream.t_s, stream.object_id, stream.bearing_rad, stats)
@@ -413,8 +428,11 @@ def slam_on_living_room(
     max_time_s: float | None = None,
     on_stage: StageCallback = ignore_stage,
     slam_options: dict[str, Any] | None = None,
+    log: Any = None,
 ) -> tuple[Any, BearingStream, SlamRun]:
-    """Simulate, observe and run the SLAM on the living room; returns ``(sim, bearings, run)`` (no files)."""
+    """Simulate, observe and run the SLAM on the living room; returns ``(sim, bearings, run)`` (no files).
+
+    ``log``: a :class:`visnav.eval.mcap_log.RunLog` for the camera frames with their detections."""
     from visnav.sim import run_living_room
     from visnav.sim.source import SimulatorSource
 
@@ -422,7 +440,7 @@ def slam_on_living_room(
     sim = run_living_room(seed=seed, laps=laps)
     on_stage(f"camera bearings ({bearings})")
     if bearings == "pixels":
-        stream = pixel_bearings(sim, camera_rate_hz=camera_rate_hz, seed=seed, max_time_s=max_time_s)
+        stream = pixel_bearings(sim, camera_rate_hz=camera_rate_hz, seed=seed, max_time_s=max_time_s, log=log)
     elif bearings == "geometry":
         stream = geometric_bearings(sim, camera_rate_hz=camera_rate_hz, seed=seed, max_time_s=max_time_s)
     else:
@@ -595,12 +613,18 @@ def write_slam_folder(
 
 
 def _summary_text(m: dict[str, Any]) -> str:
+    if "landmark_rmse_m" in m:
+        lm = (
+            f"{m['n_landmarks']} registered landmarks, RMSE {m['landmark_rmse_m']:.3f} m (all "
+            f"{m.get('n_landmarks_in_filter', m['n_landmarks'])} in the filter: "
+            f"{m.get('landmark_rmse_all_m', m['landmark_rmse_m']):.3f} m)"
+        )
+    else:  # no landmark ground truth (a recording without it)
+        lm = f"{m['n_landmarks']} registered landmarks (no landmark ground truth)"
     return (
         f"init mode {m['init_mode']}: ATE {m['ate_rmse_m']:.3f} m (aligned {m['ate_rmse_aligned_m']:.3f} m), "
         f"odometry alone {m['ate_rmse_odometry_m']:.3f} m; final heading error "
-        f"{m['final_heading_error_deg']:.2f} deg; {m['n_landmarks']} registered landmarks, "
-        f"RMSE {m['landmark_rmse_m']:.3f} m (all {m.get('n_landmarks_in_filter', m['n_landmarks'])} in the "
-        f"filter: {m.get('landmark_rmse_all_m', m['landmark_rmse_m']):.3f} m); "
+        f"{m['final_heading_error_deg']:.2f} deg; {lm}; "
         f"mean robot-pose NEES {m['nees_mean']:.2f} (3 dof); "
         f"{m['rejected_observations']} observations rejected."
     )
@@ -681,12 +705,15 @@ def run_living_room_slam(
     write_metrics: bool = True,
     image_prefix: str = "",
     calibration: bool | None = None,
+    log: Any = None,
 ) -> dict[str, Any]:
     """Living-room SLAM (module docstring) into ``folder``, a section in ``report``; returns the metrics.
 
     ``calibration``: online turn-rate calibration on/off; ``None`` keeps the source default (on).
+    ``log``: a :class:`visnav.eval.mcap_log.RunLog` receiving the frames, the estimate, the map and scans.
     """
     sim, _, run = slam_on_living_room(
+        log=log,
         seed=seed,
         laps=laps,
         init_mode=init_mode,
@@ -702,6 +729,8 @@ def run_living_room_slam(
         grid = _grid_along(sim.scans, run.result.trajectory)
         if grid is not None:
             run.metrics["grid"] = grid.stats()
+    if log:
+        log_slam_run(log, run, grid=grid, scans=sim.scans)
     on_stage("writing the run folder")
     title = f"Bearing-only SLAM in the living room ({laps} laps, {bearings}, init {init_mode})"
     write_slam_folder(
@@ -714,6 +743,109 @@ def run_living_room_slam(
         write_metrics=write_metrics,
         image_prefix=image_prefix,
     )
+    return run.metrics
+
+
+def log_slam_run(log: Any, run: SlamRun, *, grid: Any = None, scans: Any = None) -> None:
+    """Send a SLAM run to a viewer log (:mod:`visnav.eval.mcap_log`): the estimate at every step
+    (``/slam/pose`` and ``map -> base_link``), the final paths of the estimate, the odometry and the
+    ground truth, the landmarks with their 95 % ellipses, the grid and the scans (``laser`` frame)."""
+    est = run.result.trajectory
+    for t, pose in zip(est.t_s, est.poses, strict=True):
+        log.pose("/slam/pose", float(t), pose)
+    t_end = float(est.t_s[-1])
+    log.path("/slam/path", t_end, est.poses)
+    log.path("/odometry/path", t_end, run.odometry_trajectory.poses)
+    if run.truth is not est:
+        log.path("/ground_truth/path", t_end, run.truth.poses)
+    ids, means, covs = run.result.landmark_arrays()
+    log.landmarks("/slam/landmarks", t_end, ids, means, covs)
+    if grid is not None and grid.log_odds.size:
+        p = grid.probabilities()
+        log.grid("/slam/grid", t_end, np.where(grid.known(), p, np.nan), grid.origin_xy_m, grid.resolution_m)
+    if scans is not None:
+        log.transform(float(scans.t_s[0]), "base_link", "laser", scans.T_robot_sensor)
+        for k in range(len(scans)):
+            log.scan("/scan", float(scans.t_s[k]), scans.angles_rad, scans.ranges_m[k])
+
+
+def slam_on_bag(
+    source: Any,
+    database: Any,
+    *,
+    init_mode: str = "inverse-depth",
+    seed: int = 0,
+    calibration: bool | None = None,
+    on_stage: StageCallback = ignore_stage,
+    log: Any = None,
+) -> tuple[BearingStream, SlamRun]:
+    """SLAM on a recording with a camera (:class:`visnav.datasets.bags.BagSource`): the frames are
+    recognised with ``database`` (the user's objects) and the bearings fed to the SLAM with the bag's
+    odometry, with the settings of a camera-and-wheel-encoder robot (``LIVING_ROOM_DEFAULTS``, pixel
+    bearing sigma); the bag's truth topic, if any, is used only to evaluate."""
+    on_stage("recognising the objects in the frames")
+    stream = recognise_frames(source, database, seed=seed, camera_yaw_rad=source.camera_yaw_rad(), log=log)
+    on_stage(f"bearing-only SLAM ({init_mode})")
+    options: dict[str, Any] = {"bearing_sigma_rad": LIVING_ROOM_DEFAULTS["pixel_bearing_sigma_rad"]}
+    if calibration is not None:
+        options["calibration"] = calibration
+    run = slam_on_stream(
+        source, stream, source_defaults=LIVING_ROOM_DEFAULTS, init_mode=init_mode, seed=seed,
+        slam_options=options,
+    )
+    return stream, run
+
+
+def run_bag_slam(
+    folder: Path,
+    report: Report,
+    source: Any,
+    database: Any,
+    *,
+    init_mode: str = "inverse-depth",
+    seed: int = 0,
+    calibration: bool | None = None,
+    on_stage: StageCallback = ignore_stage,
+    log: Any = None,
+    names: dict[int, str] | None = None,
+) -> dict[str, Any]:
+    """:func:`slam_on_bag` into ``folder`` (the run folder of the living room; without a truth topic the
+    estimate, the landmarks and the grid only), a section in ``report``; returns the metrics."""
+    stream, run = slam_on_bag(
+        source, database, init_mode=init_mode, seed=seed, calibration=calibration, on_stage=on_stage, log=log
+    )
+    scans = source.scans()
+    grid = None
+    if scans is not None:
+        on_stage("occupancy grid along the estimate")
+        grid = _grid_along(scans, run.result.trajectory)
+        if grid is not None:
+            run.metrics["grid"] = grid.stats()
+    run.metrics["bag"] = {
+        "path": str(source.path), "format": source.format, "image_topic": source.image_topic,
+        "odom_topic": source.odom_topic, "camera_info_topic": source.camera_info_topic,
+        "truth_topic": source.truth_topic, "scan_topic": source.scan_topic, "origin_ns": source.origin_ns,
+        "camera_yaw_rad": source.camera_yaw_rad(), "objects": names or {},
+    }
+    if log:
+        log_slam_run(log, run, grid=grid, scans=scans)
+    on_stage("writing the run folder")
+    title = f"Bearing-only SLAM on {Path(source.path).name} (init {init_mode})"
+    if source.truth_topic is not None:
+        write_slam_folder(folder, run, report, title=title, grid=grid)
+    else:
+        folder.mkdir(parents=True, exist_ok=True)
+        write_tum(folder / "trajectory_est.tum", run.result.trajectory)
+        write_tum(folder / "trajectory_odom.tum", run.odometry_trajectory)
+        ids, means, covs = run.result.landmark_arrays()
+        save_json(folder / "landmarks.json", {"init_mode": run.result.init_mode, "landmarks": [
+            {"id": int(i), "mean_xy_m": m, "cov_m2": c} for i, m, c in zip(ids, means, covs, strict=True)
+        ]})
+        if grid is not None:
+            grid.save(folder, "grid")
+        save_json(folder / "metrics.json", run.metrics)
+        report.add_section(title, "No ground-truth topic in this bag: the estimate and the map only.")
+        report.add_metrics({k: v for k, v in run.metrics.items() if not isinstance(v, dict)})
     return run.metrics
 
 
@@ -803,6 +935,7 @@ def run_mrclam_slam(
     max_time_s: float | None = None,
     on_stage: StageCallback = ignore_stage,
     calibration: bool | None = None,
+    log: Any = None,
 ) -> dict[str, Any]:
     """MRCLAM bearing-only SLAM into ``folder``; adds a section to ``report``; returns the metrics.
 
@@ -817,6 +950,8 @@ def run_mrclam_slam(
         on_stage=on_stage,
         slam_options=None if calibration is None else {"calibration": calibration},
     )
+    if log:
+        log_slam_run(log, run)
     on_stage("writing the run folder")
     title = f"Bearing-only SLAM on MRCLAM {Path(sequence_dir).name}, robot {robot} (init {init_mode})"
     if run.metrics["sequence"]["has_ground_truth"]:
