@@ -58,6 +58,11 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             raise ConfigError(f"--out {out}: exists (give --overwrite to replace it)")
         check_log(log, rerun)
         from visnav.datasets.bag_writer import DEFAULT_ORIGIN_NS
+        from visnav.pipelines.record import objects_folder_for
+
+        if objects_folder_for(out).exists() and not overwrite:
+            folder = objects_folder_for(out)
+            raise ConfigError(f"--out {out}: {folder} exists (give --overwrite to replace it)")
 
         with stages(total=3) as on_stage, open_log(log, rerun, origin_ns=DEFAULT_ORIGIN_NS) as run_log:
             summary = record_living_room(

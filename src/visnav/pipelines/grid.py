@@ -38,7 +38,8 @@ from visnav.maps.occupancy import OccupancyGrid
 from visnav.pipelines.odometry import StageCallback, ignore_stage
 
 __all__ = [
-    "MapAgreement", "build_carmen_grid", "compare_with_published", "published_map_for", "run_carmen_grid",
+    "MapAgreement", "build_carmen_grid", "compare_with_published", "published_map_for", "run_bag_grid",
+    "run_carmen_grid",
 ]
 
 PUBLISHED_OCCUPIED_BELOW = 200
@@ -225,7 +226,9 @@ def _overlay_png(folder: Path, agreement: MapAgreement, published: NDArray[np.ui
     return atomic_write_bytes(folder / "overlay.png", cv2.imencode(".png", big)[1].tobytes())
 
 
-def _side_by_side(folder: Path, grid: OccupancyGrid, published_png: Path | None, title: str) -> Path:
+def _side_by_side(
+    folder: Path, grid: OccupancyGrid, published_png: Path | None, title: str, path: Any = None
+) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -240,6 +243,9 @@ def _side_by_side(folder: Path, grid: OccupancyGrid, published_png: Path | None,
     ax.set_title(f"visnav ({grid.resolution_m * 100:.0f} cm cells, readings < {grid.max_range_m:g} m)")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
+    if path is not None:
+        ax.plot(path.xy[:, 0], path.xy[:, 1], color="tab:orange", linewidth=1.0, label="odometry path")
+        ax.legend(loc="best", fontsize="small")
     if published_png is not None:
         ax2 = axes[0, 1]
         ax2.imshow(_read_grey(published_png), cmap="gray", vmin=0, vmax=255, interpolation="nearest")
@@ -340,6 +346,91 @@ def run_carmen_grid(
     report.add_metrics({"load_s": t_load, "grid_s": t_grid, "grid_us_per_beam": metrics["grid_us_per_beam"]},
                        caption="Time")
     metrics["files"] = {k: str(v) for k, v in files.items()}
+    save_json(folder / "metrics.json", metrics)
+    report.write(folder / "report.html")
+    return metrics
+
+
+def run_bag_grid(
+    folder: Path,
+    source: Any,
+    *,
+    resolution_m: float = 0.1,
+    max_range_m: float = 3.0,
+    clear_beyond_max_range: bool = False,
+    every_n_scans: int = 1,
+    traversal: str = "rays",
+    on_stage: StageCallback = ignore_stage,
+    log: Any = None,
+) -> dict[str, Any]:
+    """The grid of a bag's laser scans placed at its odometry poses (a :class:`visnav.datasets.bags.
+    BagSource` with ``scan_topic`` and ``odom_topic``; the laser's mounting from the bag's tf, else the
+    robot origin). Writes ``grid.png``, ``grid.npy``, ``comparison.png`` (the grid with the path),
+    ``trajectory_odom.tum``, ``metrics.json`` and ``report.html``; returns the metrics.
+
+    There is no published map to compare with: the figure shows how consistent the odometry keeps the
+    scans (a drifting odometry smears walls)."""
+    from visnav.eval.tum import write_tum
+
+    folder = Path(folder)
+    on_stage("reading the bag")
+    t0 = time.perf_counter()
+    scans = source.scans()
+    path = source.odometry_trajectory()
+    t_load = time.perf_counter() - t0
+    on_stage("building the grid")
+    t0 = time.perf_counter()
+    grid = OccupancyGrid(
+        resolution_m=resolution_m, max_range_m=max_range_m, clear_beyond_max_range=clear_beyond_max_range,
+        traversal=traversal,
+    ).integrate_scans(scans, path, every_n_scans=every_n_scans)
+    t_grid = time.perf_counter() - t0
+    if grid.n_beams_used_ == 0:
+        raise ConfigError(
+            f"--max-range ({max_range_m!r}): no reading of {source.scan_topic} under it inside the "
+            "odometry's time span; nothing to map"
+        )
+    on_stage("writing the grid")
+    files = grid.save(folder, "grid")
+    write_tum(folder / "trajectory_odom.tum", path)
+    inside = (scans.t_s >= path.t_s[0]) & (scans.t_s <= path.t_s[-1])
+    metrics: dict[str, Any] = {
+        "bag": str(source.path),
+        "scan_topic": source.scan_topic,
+        "odom_topic": source.odom_topic,
+        "n_scans": int(len(scans)),
+        "n_scans_in_odometry_span": int(inside.sum()),
+        "beams_per_scan": int(scans.angles_rad.size),
+        "scan_max_range_m": float(scans.max_range_m),
+        "laser_mount": scans.T_robot_sensor.tolist(),
+        "path_length_m": path.path_length_m(),
+        "duration_s": path.duration_s,
+        "grid": grid.stats(),
+        "clear_beyond_max_range": clear_beyond_max_range,
+        "traversal": traversal,
+        "load_s": t_load,
+        "grid_s": t_grid,
+        "files": {k: str(v) for k, v in files.items()},
+    }
+    if log:
+        log.path("/odometry/path", float(path.t_s[-1]), path.poses, frame_id="odom")
+        log.grid("/grid", float(path.t_s[-1]), np.where(grid.known(), grid.probabilities(), np.nan),
+                 grid.origin_xy_m, grid.resolution_m, frame_id="odom")
+        idx = np.flatnonzero(inside)[::every_n_scans]
+        poses = path.interpolate(scans.t_s[idx]).poses
+        log.transform(float(scans.t_s[idx[0]]), "base_link", "laser", scans.T_robot_sensor)
+        for k, pose in zip(idx, poses, strict=True):
+            log.pose("/odometry/pose", float(scans.t_s[k]), pose, frame_id="odom")
+            log.scan("/scan", float(scans.t_s[k]), scans.angles_rad, scans.ranges_m[k])
+    _side_by_side(folder, grid, None, Path(source.path).name, path=path)
+    report = Report(f"visnav grid: {Path(source.path).name}")
+    report.add_section("Occupancy grid", (
+        f"Log-odds occupancy grid (Thrun et al. 2005, Eq. 9.7; 10 cm cells by default, readings under "
+        f"{max_range_m:g} m) from {int(inside.sum())} scans of {source.scan_topic} placed at the poses of "
+        f"{source.odom_topic} (odometry only: no SLAM correction)."
+    ))
+    report.add_image("comparison.png", "The grid with the odometry path.")
+    report.add_metrics({k: v for k, v in metrics["grid"].items() if k != "extent_m"}, caption="Grid")
     save_json(folder / "metrics.json", metrics)
     report.write(folder / "report.html")
     return metrics
