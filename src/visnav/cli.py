@@ -165,31 +165,6 @@ def odometry(
     )
 
 
-@app.command()
-def evaluate(
-    reference: Annotated[Path, typer.Argument(help="Ground-truth trajectory, TUM format.")],
-    estimate: Annotated[Path, typer.Argument(help="Estimated trajectory, TUM format.")],
-    max_diff_s: Annotated[float, typer.Option(min=0.0, help="Time-stamp association tolerance [s].")] = 0.01,
-    seed: SeedOption = 0,
-    out: OutOption = None,
-    overwrite: OverwriteOption = False,
-) -> None:
-    """ATE and RPE of an estimated trajectory against a reference (evo's definitions)."""
-    from visnav.commands.common import check_out
-    from visnav.errors import require_file
-    from visnav.eval import read_tum, trajectory_metrics
-    from visnav.io import save_json
-
-    ref = read_tum(require_file(reference, "reference trajectory", "REFERENCE"))
-    est = read_tum(require_file(estimate, "estimated trajectory", "ESTIMATE"))
-    check_out(out, "evaluate", overwrite)
-    metrics = trajectory_metrics(ref, est, max_diff_s=max_diff_s)
-    config = {"reference": str(reference), "estimate": str(estimate), "max_diff_s": max_diff_s}
-    with command_run(out, "evaluate", overwrite=overwrite, seed=seed, config=config) as folder:
-        save_json(folder / "metrics.json", {**config, **metrics})
-    print_summary(folder, metrics)
-
-
 def _register_commands() -> None:
     """Every module of :mod:`visnav.commands` with a ``register(app, eval_app)`` adds its commands."""
     for info in sorted(pkgutil.iter_modules(visnav.commands.__path__), key=lambda m: m.name):
