@@ -47,9 +47,24 @@ def _source(path) -> BagSource:
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
+    from visnav.eval.mcap_log import McapLog
+
     path = tmp_path_factory.mktemp("rec") / "room.bag"
-    summary = record_living_room(path, max_time_s=20.0, **SHORT)
+    with McapLog(path.with_name("record_log.mcap")) as log:
+        summary = record_living_room(path, max_time_s=20.0, log=log, **SHORT)
     return path, summary
+
+
+def test_recording_log_for_a_viewer(recorded):
+    from mcap.reader import make_reader
+
+    path, _ = recorded
+    with open(path.with_name("record_log.mcap"), "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
+    assert counts["/camera/image"] == 40 and counts["/scan"] == 201 and counts["/ground_truth/pose"] == 201
+    schemas = {summary.schemas[ch.schema_id].name for ch in summary.channels.values()}
+    assert {"foxglove.RawImage", "foxglove.LaserScan", "foxglove.PoseInFrame"} <= schemas
 
 
 def test_recording_holds_every_topic(recorded):

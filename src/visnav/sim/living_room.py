@@ -38,6 +38,7 @@ __all__ = [
     "living_room_texture",
     "living_room_waypoints",
     "living_room_world",
+    "poster_photo",
     "run_living_room",
 ]
 
@@ -76,6 +77,57 @@ def living_room_texture(name: str) -> NDArray[np.uint8]:
     tex = np.clip(np.round(small * 255.0), 0, 255).astype(np.uint8)
     tex.setflags(write=False)
     return tex
+
+
+def poster_photo(
+    name: str,
+    rng: np.random.Generator,
+    *,
+    scale: float = 1.5,
+    blur_sigma: float = 1.0,
+    gain: float = 1.0,
+    gamma: float = 1.0,
+    gradient: float = 0.0,
+    rotation_deg: float = 0.0,
+    noise_sigma: float = 2.0,
+    jpeg_quality: int = 85,
+) -> NDArray[np.uint8]:
+    """Another photograph of a poster than its rendered texture, as a user would take it for the database.
+
+    From the *full-resolution* sample image (the texture is a 192 x 256 down-sampling of it), the same
+    3:4 centre crop, resized to ``scale`` times the texture's size (area averaging), turned by
+    ``rotation_deg`` in the image plane about its centre (a hand-held camera), blurred by ``blur_sigma``
+    px (focus), lit differently (``gain * I^gamma`` on [0, 1], plus a left-to-right brightness ramp of
+    ``+/- gradient``), with Gaussian sensor noise of ``noise_sigma`` grey levels drawn from ``rng`` and a
+    JPEG round trip at ``jpeg_quality``. The poster fills the photo, centred (the object folder's
+    convention). Grey uint8 ``(round(192 scale), round(256 scale))``.
+    """
+    import cv2
+
+    loader = _LOADERS.get(name) or getattr(skdata, name)
+    img = np.asarray(loader())
+    grey = rgb2gray(img[..., :3]) if img.ndim == 3 else img_as_float(img)
+    rows, cols = grey.shape
+    want_rows, want_cols = TEXTURE_SHAPE_PX
+    if rows * want_cols > cols * want_rows:
+        keep = int(round(cols * want_rows / want_cols))
+        grey = grey[(rows - keep) // 2 : (rows - keep) // 2 + keep]
+    else:
+        keep = int(round(rows * want_cols / want_rows))
+        grey = grey[:, (cols - keep) // 2 : (cols - keep) // 2 + keep]
+    size = (int(round(want_cols * scale)), int(round(want_rows * scale)))  # (width, height)
+    photo = cv2.resize(grey.astype(np.float32), size, interpolation=cv2.INTER_AREA)
+    if rotation_deg:
+        M = cv2.getRotationMatrix2D(((size[0] - 1) / 2, (size[1] - 1) / 2), rotation_deg, 1.0)
+        photo = cv2.warpAffine(photo, M, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    if blur_sigma > 0:
+        photo = cv2.GaussianBlur(photo, (0, 0), blur_sigma)
+    ramp = np.linspace(-gradient, gradient, size[0], dtype=np.float32)[None, :]
+    photo = gain * np.clip(photo, 0, 1) ** gamma + ramp
+    photo = 255.0 * photo + noise_sigma * rng.standard_normal(photo.shape).astype(np.float32)
+    photo = np.clip(np.round(photo), 0, 255).astype(np.uint8)
+    ok, jpeg = cv2.imencode(".jpg", photo, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
+    return np.asarray(cv2.imdecode(jpeg, cv2.IMREAD_GRAYSCALE), dtype=np.uint8)
 
 
 def _rect(x0: float, y0: float, x1: float, y1: float) -> FloatArray:
