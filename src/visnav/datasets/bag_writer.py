@@ -319,7 +319,7 @@ class BagWriter:
         frame_id: str = "map",
         z_m: ArrayLike | None = None,
     ) -> None:
-        """``visualization_msgs/MarkerArray``: a sphere per landmark, ``id`` its object id, ``text`` its name."""
+        """``visualization_msgs/MarkerArray``: a sphere per landmark (``id``: object id, ``text``: name)."""
         ns, stamp = self._stamp(t_s)
         xy = np.asarray(xy_m, dtype=float).reshape(-1, 2)
         z = np.zeros(len(xy)) if z_m is None else np.asarray(z_m, dtype=float).reshape(-1)

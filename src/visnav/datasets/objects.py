@@ -62,17 +62,30 @@ def _check_name(name: str) -> str:
 def _read_index(folder: Path) -> list[dict[str, Any]]:
     index = folder / INDEX
     if not index.is_file():
-        raise DataNotFoundError(f"--db {folder}: no {INDEX} (not an object folder; `visnav objects add` makes one)")
+        raise DataNotFoundError(
+            f"--db {folder}: no {INDEX} (not an object folder; `visnav objects add` makes one)"
+        )
     try:
         data = json.loads(index.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise DataFormatError(index, f"not valid JSON ({exc})") from None
-    if not isinstance(data, dict) or data.get("format") != _FORMAT or not isinstance(data.get("objects"), list):
+    if (
+        not isinstance(data, dict)
+        or data.get("format") != _FORMAT
+        or not isinstance(data.get("objects"), list)
+    ):
         raise DataFormatError(index, f'expected {{"format": "{_FORMAT}", "objects": [...]}}')
     for k, obj in enumerate(data["objects"]):
-        if not (isinstance(obj, dict) and isinstance(obj.get("id"), int) and isinstance(obj.get("name"), str)
-                and isinstance(obj.get("photos"), list) and obj["photos"]):
-            raise DataFormatError(index, f"objects[{k}] needs an integer id, a name and a non-empty photos list")
+        if not (
+            isinstance(obj, dict)
+            and isinstance(obj.get("id"), int)
+            and isinstance(obj.get("name"), str)
+            and isinstance(obj.get("photos"), list)
+            and obj["photos"]
+        ):
+            raise DataFormatError(
+                index, f"objects[{k}] needs an integer id, a name and a non-empty photos list"
+            )
     return data["objects"]
 
 

@@ -1,4 +1,4 @@
-"""Recorded datasets as :class:`~visnav.sensors.SensorSource`: UTIAS MRCLAM's files (ROS bags: ``bags.BagSource``).
+"""Recorded datasets as :class:`~visnav.sensors.SensorSource`: UTIAS MRCLAM (ROS bags: ``bags.BagSource``).
 
 :class:`MrclamSource` is one MRCLAM robot (:func:`visnav.datasets.mrclam.load_mrclam`): its commanded
 velocities as odometry (optionally as executed ``command_delay_s`` later, and scaled), its identified

@@ -1,7 +1,10 @@
-"""Bearing-only SLAM jobs: the living room from camera pixels, and UTIAS MRCLAM from recorded bearings.
+"""Bearing-only SLAM jobs: the living room from camera pixels, UTIAS MRCLAM from recorded bearings, ROS bags.
 
-Both wire a data source to :class:`visnav.slam.BearingOnlySlam` and then hand the estimate and the
-ground truth to evaluation:
+Each wires a sensor source (:class:`visnav.sensors.SensorSource`: :class:`visnav.sim.source.SimulatorSource`,
+:class:`visnav.datasets.sources.MrclamSource`, :class:`visnav.datasets.bags.BagSource`) to
+:class:`visnav.slam.BearingOnlySlam` (:func:`slam_on_stream`: the source's odometry, its known start pose,
+bearings from :func:`recognise_frames` of its camera frames or from its own detector) and then hands the
+estimate and the source's ground truth to evaluation:
 
 * **Living room** (:func:`run_living_room_slam`): the simulator drives the laps (true trajectory,
   encoder odometry, range scans); at ``camera_rate_hz`` the sim side renders a 320 x 240 grey frame
@@ -14,6 +17,10 @@ ground truth to evaluation:
 * **MRCLAM** (:func:`run_mrclam_slam`): commanded-velocity odometry and camera bearings of the
   barcoded landmarks; ranges ignored; association by barcode; the filter starts at the ground-truth
   pose (which fixes the map frame, as the paper's known start does).
+* **A ROS bag** (:func:`run_bag_slam`): the bag's camera frames (undistorted with its CameraInfo) are
+  recognised with the user's object folder, with the bag's odometry twist; the start pose is the truth
+  topic's first pose when the bag has one (evaluation then as for the living room), else the
+  odometry's own. A bag recorded by ``visnav sim record`` repeats the direct living-room run exactly.
 
 Odometry calibration (``"calibration"`` in the source defaults, ``calibration`` option, CLI
 ``--calibrate/--no-calibrate``): the robot block becomes ``[x, y, theta, k_w]``

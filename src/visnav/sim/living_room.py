@@ -51,6 +51,22 @@ POSTER_HEIGHT_M = POSTER_WIDTH_M * TEXTURE_SHAPE_PX[0] / TEXTURE_SHAPE_PX[1]
 _LOADERS = {"motorcycle": lambda: skdata.stereo_motorcycle()[0]}
 
 
+def _full_resolution_crop(name: str) -> FloatArray:
+    """The sample image ``name`` in grey [0, 1], centre-cropped to the texture's 3:4 (rows:cols) aspect."""
+    loader = _LOADERS.get(name) or getattr(skdata, name)
+    img = np.asarray(loader())
+    grey = rgb2gray(img[..., :3]) if img.ndim == 3 else img_as_float(img)
+    rows, cols = grey.shape
+    want_rows, want_cols = TEXTURE_SHAPE_PX
+    if rows * want_cols > cols * want_rows:  # too tall: crop rows
+        keep = int(round(cols * want_rows / want_cols))
+        r0 = (rows - keep) // 2
+        return grey[r0 : r0 + keep]
+    keep = int(round(rows * want_cols / want_rows))  # too wide: crop columns
+    c0 = (cols - keep) // 2
+    return grey[:, c0 : c0 + keep]
+
+
 @cache
 def living_room_texture(name: str) -> NDArray[np.uint8]:
     """A scikit-image sample image as a read-only grey uint8 texture of shape ``TEXTURE_SHAPE_PX``.
@@ -60,19 +76,7 @@ def living_room_texture(name: str) -> NDArray[np.uint8]:
     The image is converted to grey, centre-cropped to the 3:4 (rows:cols) aspect and resized with
     anti-aliasing. Only the sample images shipped inside scikit-image are used (no download).
     """
-    loader = _LOADERS.get(name) or getattr(skdata, name)
-    img = np.asarray(loader())
-    grey = rgb2gray(img[..., :3]) if img.ndim == 3 else img_as_float(img)
-    rows, cols = grey.shape
-    want_rows, want_cols = TEXTURE_SHAPE_PX
-    if rows * want_cols > cols * want_rows:  # too tall: crop rows
-        keep = int(round(cols * want_rows / want_cols))
-        r0 = (rows - keep) // 2
-        grey = grey[r0 : r0 + keep]
-    else:  # too wide: crop columns
-        keep = int(round(rows * want_cols / want_rows))
-        c0 = (cols - keep) // 2
-        grey = grey[:, c0 : c0 + keep]
+    grey = _full_resolution_crop(name)
     small = resize(grey, TEXTURE_SHAPE_PX, anti_aliasing=True)
     tex = np.clip(np.round(small * 255.0), 0, 255).astype(np.uint8)
     tex.setflags(write=False)
@@ -104,17 +108,8 @@ def poster_photo(
     """
     import cv2
 
-    loader = _LOADERS.get(name) or getattr(skdata, name)
-    img = np.asarray(loader())
-    grey = rgb2gray(img[..., :3]) if img.ndim == 3 else img_as_float(img)
-    rows, cols = grey.shape
+    grey = _full_resolution_crop(name)
     want_rows, want_cols = TEXTURE_SHAPE_PX
-    if rows * want_cols > cols * want_rows:
-        keep = int(round(cols * want_rows / want_cols))
-        grey = grey[(rows - keep) // 2 : (rows - keep) // 2 + keep]
-    else:
-        keep = int(round(rows * want_cols / want_rows))
-        grey = grey[:, (cols - keep) // 2 : (cols - keep) // 2 + keep]
     size = (int(round(want_cols * scale)), int(round(want_rows * scale)))  # (width, height)
     photo = cv2.resize(grey.astype(np.float32), size, interpolation=cv2.INTER_AREA)
     if rotation_deg:
