@@ -147,6 +147,7 @@ def _bag_evaluate(
         )
         est, est_name = est_source.odometry_trajectory(), estimate_topic
     else:
+        assert estimate_file is not None
         est, est_name = (
             read_tum(require_file(estimate_file, "estimated trajectory", "--estimate")),
             str(estimate_file),

@@ -86,6 +86,7 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             return
         if log is not None or rerun is not None:
             raise ConfigError("--log / --rerun are wired into grid --bag only")
+        assert carmen is not None
         require_file(carmen, "CARMEN log", "--carmen")
         if published is not None:
             require_file(published, "published map image", "--published")

@@ -83,6 +83,7 @@ class BagWriter:
         self._writer = self._open_writer()
 
     def _open_writer(self) -> Any:
+        writer: Any
         if self.ros1:
             from rosbags.rosbag1 import Writer as Writer1
 

@@ -485,7 +485,7 @@ def decode_image(msg: Any, msgtype: str) -> NDArray[np.uint8]:
             raise ValueError(f"CompressedImage ({msg.format!r}) could not be decoded as JPEG or PNG")
         if img.dtype != np.uint8:
             raise ValueError(f"CompressedImage ({msg.format!r}) is not 8-bit")
-        return img[..., :3] if img.ndim == 3 else img
+        return np.asarray(img[..., :3] if img.ndim == 3 else img, dtype=np.uint8)
     channels = {"mono8": 1, "8uc1": 1, "rgb8": 3, "bgr8": 3, "8uc3": 3}.get(str(msg.encoding).lower())
     if channels is None:
         raise ValueError(f"Image encoding {msg.encoding!r} is not read (mono8, rgb8, bgr8)")
@@ -575,7 +575,7 @@ def decode_scans(
     the largest ``range_max``. Raises ValueError when the beam count or angles change within the topic.
     """
     t, rows = [], []
-    angles: FloatArray | None = None
+    angles: Any = None
     max_range = 0.0
     for m in messages:
         s = m.msg

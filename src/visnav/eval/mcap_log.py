@@ -142,7 +142,7 @@ class McapLog(RunLog):
         self._context = foxglove.Context()
         self.file.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = self.file.with_name(f".{self.file.name}.tmp")
-        self._writer = foxglove.open_mcap(self._tmp, allow_overwrite=True, context=self._context)
+        self._writer: Any = foxglove.open_mcap(self._tmp, allow_overwrite=True, context=self._context)
         self._channels: dict[tuple[str, str], Any] = {}
         self.counts: dict[str, int] = {}
 

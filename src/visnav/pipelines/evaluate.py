@@ -30,7 +30,7 @@ __all__ = ["position_metrics", "run_gnss_evaluation"]
 
 def position_metrics(
     ref_t_s: FloatArray, ref_xy_m: FloatArray, estimate: Trajectory
-) -> tuple[dict[str, float | int], Trajectory]:
+) -> tuple[dict[str, Any], Trajectory]:
     """Position-only ATE of ``estimate`` against reference positions ``(N, 2)`` at ``ref_t_s`` (N,).
 
     The estimate is interpolated at the reference times inside its span and aligned by SE(2). Returns the
@@ -51,13 +51,13 @@ def position_metrics(
     poses = estimate.poses.copy()
     poses[:, :2] = estimate.xy @ R.T + T[:2]
     poses[:, 2] += T[2]
-    metrics: dict[str, float | int] = {
+    metrics: dict[str, Any] = {
         "ate_rmse_aligned_m": float(np.sqrt(np.mean(err**2))),
         "ate_median_aligned_m": float(np.median(err)),
         "ate_max_aligned_m": float(np.max(err)),
         "final_position_error_aligned_m": float(err[-1]),
         "n_matched": int(inside.sum()),
-        "alignment_xy_theta": [float(v) for v in T],  # type: ignore[dict-item]
+        "alignment_xy_theta": [float(v) for v in T],
         "path_length_reference_m": float(np.linalg.norm(np.diff(ref, axis=0), axis=1).sum()),
         "path_length_estimate_m": at.path_length_m(),
     }
@@ -92,8 +92,8 @@ def run_gnss_evaluation(
             "estimate": estimate_name,
             "n_fixes": int(len(ref.t_s)),
             "n_fixes_dropped": ref.n_dropped,
-            "gnss_horizontal_std_median_m": float(np.median(std)) if std.size else None,  # type: ignore[dict-item]
-            "enu_origin_lat_lon_alt": list(ref.origin_lat_lon_alt),  # type: ignore[dict-item]
+            "gnss_horizontal_std_median_m": float(np.median(std)) if std.size else None,
+            "enu_origin_lat_lon_alt": list(ref.origin_lat_lon_alt),
         }
     )
     folder.mkdir(parents=True, exist_ok=True)

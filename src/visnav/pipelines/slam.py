@@ -227,7 +227,7 @@ def recognise_frames(
                       labels=[str(d.object_id) for d in detections])
         if frame.truth is not None:  # evaluation only: the simulator's visibility of the posters
             n_truth += 1
-            visibility = frame.truth
+            visibility: Any = frame.truth
             well_visible = select_visible(visibility, undistort.camera, 0.8, 20.0)
             visible = {v.object_id: v.bearing_rad for v in well_visible}
             in_view = {v.object_id: v.bearing_rad for v in visibility if v.facing and v.visible_fraction > 0}
