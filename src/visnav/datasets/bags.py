@@ -24,8 +24,8 @@ recorded it; :class:`BagSource` turns them into seconds since the bag's start.
 Bad bags fail with one line (:class:`~visnav.errors.DataFormatError` naming the file): a truncated
 file, an unknown format, a ROS 1 bag in the pre-2010 ``#ROSRECORD V1.2`` format (rosbags reads only
 V2.0), and a bag whose index is damaged. The last can be read anyway with ``recover=True``
-(``--recover`` on the command line): the chunks are then scanned in file order and their records
-parsed directly, ignoring the index (:func:`_recover_ros1`).
+(``--recover`` on the command line): the chunks are then read at the positions the bag's chunk-info
+records give and their records parsed directly, ignoring the IndexData records (:class:`_Ros1Chunks`).
 """
 
 from __future__ import annotations
@@ -189,7 +189,7 @@ class Bag:
             if not recover:
                 raise DataFormatError(
                     path, f"the bag's index is damaged ({_index_problem(path) or exc}); "
-                    "--recover reads its chunks in file order without the index",
+                    "--recover reads its chunks without the index",
                 ) from None
             self._recovered = _Ros1Chunks(path)
             self.recovered = True
@@ -361,7 +361,7 @@ def _index_problem(path: Path) -> str | None:
 
 
 class _Ros1Chunks:
-    """A ROS 1 V2.0 bag read chunk by chunk in file order, ignoring its IndexData records."""
+    """A ROS 1 V2.0 bag read chunk by chunk from its chunk-info records, ignoring its IndexData records."""
 
     def __init__(self, path: Path) -> None:
         from rosbags.typesys import Stores, get_types_from_msg, get_typestore
