@@ -41,6 +41,7 @@ evaluate: $(STAMP)
 	$(BIN)/python benchmarks/teach_trials.py --trials 50
 	$(BIN)/python benchmarks/detection.py
 	$(BIN)/python benchmarks/attention_sklearn.py
+	$(BIN)/python benchmarks/recognition_user_photos.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks

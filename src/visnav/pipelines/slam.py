@@ -770,9 +770,11 @@ def log_slam_run(log: Any, run: SlamRun, *, grid: Any = None, scans: Any = None)
     if grid is not None and grid.log_odds.size:
         p = grid.probabilities()
         log.grid("/slam/grid", t_end, np.where(grid.known(), p, np.nan), grid.origin_xy_m, grid.resolution_m)
-    if scans is not None:
-        log.transform(float(scans.t_s[0]), "base_link", "laser", scans.T_robot_sensor)
-        for k in range(len(scans)):
+    if scans is not None:  # the scans of the estimate's span
+        inside = np.flatnonzero((scans.t_s >= est.t_s[0]) & (scans.t_s <= t_end))
+        if inside.size:
+            log.transform(float(scans.t_s[inside[0]]), "base_link", "laser", scans.T_robot_sensor)
+        for k in inside:
             log.scan("/scan", float(scans.t_s[k]), scans.angles_rad, scans.ranges_m[k])
 
 
