@@ -13,6 +13,15 @@ from visnav.pipelines.record import objects_folder_for, record_living_room
 from visnav.pipelines.slam import slam_on_living_room
 from visnav.sensors import SensorSource
 
+
+@pytest.fixture(autouse=True)
+def _extras(require_extra):
+    """These tests need the optional extras: skipped without them, failed under VISNAV_REQUIRE_DATA=1."""
+    require_extra("rosbags", "bags")
+    require_extra("foxglove", "bags")
+    require_extra("mcap", "bags")
+
+
 SHORT = {"seed": 0, "laps": 1, "camera_rate_hz": 2.0}
 
 
@@ -47,6 +56,11 @@ def _source(path) -> BagSource:
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
+    import os
+
+    for module in ("rosbags", "foxglove"):  # a module fixture runs before the autouse check above
+        if os.environ.get("VISNAV_REQUIRE_DATA") != "1":
+            pytest.importorskip(module)
     from visnav.eval.mcap_log import McapLog
 
     path = tmp_path_factory.mktemp("rec") / "room.bag"

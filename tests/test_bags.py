@@ -36,6 +36,12 @@ STAGED = {
 }
 
 
+@pytest.fixture(autouse=True)
+def _extras(require_extra):
+    """These tests need the optional extras: skipped without them, failed under VISNAV_REQUIRE_DATA=1."""
+    require_extra("rosbags", "bags")
+
+
 def _cli(*args: str) -> subprocess.CompletedProcess:
     cmd = [sys.executable, "-m", "visnav", *args]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=120)

@@ -9,6 +9,14 @@ import pytest
 from visnav.eval.mcap_log import McapLog, MultiLog, NullLog, RerunLog, open_log
 
 
+@pytest.fixture(autouse=True)
+def _extras(require_extra):
+    """These tests need the optional extras: skipped without them, failed under VISNAV_REQUIRE_DATA=1."""
+    require_extra("foxglove", "bags")
+    require_extra("mcap", "bags")
+    require_extra("mcap_protobuf", "bags")
+
+
 def _fill(log) -> None:
     log.pose("/slam/pose", 0.5, [1.0, 2.0, np.pi / 2])
     log.path("/slam/path", 1.0, [[0, 0, 0], [1, 0, 0], [1, 1, 1.5]])
@@ -74,7 +82,8 @@ def test_mcap_log_reads_back_by_schema(tmp_path):
     assert scan.start_angle == pytest.approx(-1.0) and len(scan.ranges) == 5 and np.isinf(scan.ranges[2])
 
 
-def test_rerun_log_reads_back(tmp_path):
+def test_rerun_log_reads_back(tmp_path, require_extra):
+    require_extra("rerun", "viz")
     from rerun.chunk import RrdReader
 
     path = tmp_path / "run.rrd"
@@ -85,7 +94,8 @@ def test_rerun_log_reads_back(tmp_path):
             "/camera/image", "/camera/image/detections", "/laser/scan", "/tf/base_link/laser"} <= entities
 
 
-def test_open_log_and_bad_paths(tmp_path):
+def test_open_log_and_bad_paths(tmp_path, require_extra):
+    require_extra("rerun", "viz")
     null = open_log()
     assert isinstance(null, NullLog) and not null
     null.pose("/x", 0.0, [0, 0, 0])  # no-op
