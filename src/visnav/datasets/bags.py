@@ -341,8 +341,17 @@ def _record(data: bytes | memoryview, pos: int) -> tuple[dict[str, bytes], int, 
 
 def _index_problem(path: Path) -> str | None:
     """Where the first IndexData record breaks the specification (12 bytes per entry), if it does."""
+    import mmap
+
     try:
-        data = path.read_bytes()
+        with open(path, "rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as data:
+            return _first_bad_index(data)
+    except (OSError, ValueError):
+        return None
+
+
+def _first_bad_index(data: Any) -> str | None:
+    try:
         fields, start, dlen = _record(data, len(_ROS1_MAGIC))
         pos = start + dlen
         while pos < len(data):
@@ -377,8 +386,12 @@ class _Ros1Chunks:
 
     def _chunks(self) -> Iterator[bytes]:
         """The chunks at the positions of the chunk-info records (the index section at ``index_pos``)."""
-        with open(self.path, "rb") as fh:
-            data = fh.read()
+        import mmap
+
+        with open(self.path, "rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as data:
+            yield from self._chunks_of(data)
+
+    def _chunks_of(self, data: Any) -> Iterator[bytes]:
         pos = len(_ROS1_MAGIC)
         try:
             header, _, _ = _record(data, pos)
@@ -395,7 +408,7 @@ class _Ros1Chunks:
                 fields, start, dlen = _record(data, pos)
                 if fields.get("op") != b"\x05":
                     raise ValueError("no chunk record where the chunk info points")
-                yield self._decompress(fields, data[start : start + dlen], pos)
+                yield self._decompress(fields, bytes(data[start : start + dlen]), pos)
         except (ValueError, KeyError, struct.error) as exc:
             raise DataFormatError(self.path, f"cannot recover the bag at byte {pos}: {exc}") from None
 
@@ -432,19 +445,24 @@ class _Ros1Chunks:
         self.topics[topic] = msgtype
 
     def _raw(self) -> Iterator[tuple[str, str, int, bytes]]:
+        """The message records, chunk after chunk, each chunk's in time order."""
         for body in self._chunks():
-            pos = 0
-            while pos < len(body):
-                fields, start, dlen = _record(body, pos)
-                op = fields.get("op")
-                if op == b"\x07":
-                    self._connection(fields, body[start : start + dlen])
-                elif op == b"\x02":
-                    conn = struct.unpack("<I", fields["conn"])[0]
-                    sec, nsec = struct.unpack("<II", fields["time"])
-                    topic, msgtype = self._conn[conn]
-                    yield topic, msgtype, sec * 1_000_000_000 + nsec, body[start : start + dlen]
-                pos = start + dlen
+            yield from sorted(self._records(body), key=lambda r: r[2])
+
+    def _records(self, body: bytes) -> Iterator[tuple[str, str, int, bytes]]:
+        """``(topic, msgtype, t_ns, raw)`` of the message records of one chunk (connections registered)."""
+        pos = 0
+        while pos < len(body):
+            fields, start, dlen = _record(body, pos)
+            op = fields.get("op")
+            if op == b"\x07":
+                self._connection(fields, body[start : start + dlen])
+            elif op == b"\x02":
+                conn = struct.unpack("<I", fields["conn"])[0]
+                sec, nsec = struct.unpack("<II", fields["time"])
+                topic, msgtype = self._conn[conn]
+                yield topic, msgtype, sec * 1_000_000_000 + nsec, body[start : start + dlen]
+            pos = start + dlen
 
     def summary(self) -> dict[str, tuple[str, int, int, int]]:
         """``{topic: (msgtype, count, first_ns, last_ns)}`` from one scan of the chunks."""
@@ -458,10 +476,11 @@ class _Ros1Chunks:
         return {k: (v[0], v[1], v[2], v[3]) for k, v in self._summary.items()}
 
     def messages(self, wanted: set[str] | None) -> Iterator[BagMessage]:
-        rows = [r for r in self._raw() if wanted is None or r[0] in wanted]
-        rows.sort(key=lambda r: r[2])  # chunks hold time ranges that may interleave
-        for topic, msgtype, t_ns, raw in rows:
-            yield BagMessage(topic, msgtype, t_ns, self.typestore.deserialize_ros1(raw, msgtype))
+        """Decoded messages chunk by chunk (one chunk in memory at a time; a recorder writes its chunks
+        in time order, and within a chunk they are sorted)."""
+        for topic, msgtype, t_ns, raw in self._raw():
+            if wanted is None or topic in wanted:
+                yield BagMessage(topic, msgtype, t_ns, self.typestore.deserialize_ros1(raw, msgtype))
 
 
 # --------------------------------------------------------------------------------- decoders
