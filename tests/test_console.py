@@ -488,7 +488,10 @@ def test_two_tabs_see_one_question_and_the_second_answer_is_refused(browser, tmp
         for _ in range(3):
             a.keyboard.press("ArrowUp")  # the map's +y
             time.sleep(0.2)
-        b.wait_for_function(f"() => window.visnav.state().person[1] > {p0[1] + 0.5}", timeout=60_000)
+        b.wait_for_function(
+            f"() => {{ const p = window.visnav.state().person; return p !== null && p[1] > {p0[1] + 0.5}; }}",
+            timeout=60_000,
+        )
         p1 = b.evaluate("() => window.visnav.state().person")
         assert abs(p1[0] - p0[0]) < 0.05
     finally:
