@@ -18,7 +18,16 @@ from typing import Annotated
 import typer
 
 import visnav.commands
-from visnav.commands.common import OutOption, OverwriteOption, SeedOption, command_run, print_summary, stages
+from visnav.commands.common import (
+    LogOption,
+    OutOption,
+    OverwriteOption,
+    RerunOption,
+    SeedOption,
+    command_run,
+    print_summary,
+    stages,
+)
 
 # Help texts carry units in brackets ("[m]", "[s]"): rich markup would eat them, so it is off.
 app = typer.Typer(
@@ -66,6 +75,8 @@ def demo(
     seed: SeedOption = 0,
     out: OutOption = None,
     overwrite: OverwriteOption = False,
+    log: LogOption = None,
+    rerun: RerunOption = None,
     laps: Annotated[int, typer.Option(min=1, help="Laps of the living room (odometry section).")] = 3,
     sections: Annotated[
         str, typer.Option(help="'all' or a comma list of: odometry, slam, localize, teach, attend.")
@@ -77,7 +88,9 @@ def demo(
     chosen = parse_sections(sections)
     config = {"laps": laps, "sections": list(chosen)}
     with (
-        command_run(out, "demo", overwrite=overwrite, seed=seed, config=config) as folder,
+        command_run(
+            out, "demo", overwrite=overwrite, seed=seed, config=config, log=log, rerun=rerun
+        ) as folder,
         stages(total=5 + STAGES_PER_SECTION * len(chosen)) as on_stage,
     ):
         metrics = run_demo(folder, seed=seed, laps=laps, sections=chosen, on_stage=on_stage)
@@ -116,6 +129,8 @@ def odometry(
     seed: SeedOption = 0,
     out: OutOption = None,
     overwrite: OverwriteOption = False,
+    log: LogOption = None,
+    rerun: RerunOption = None,
 ) -> None:
     """Dead-reckon a recorded sequence's odometry and evaluate it against its ground truth."""
     from visnav.errors import ConfigError, require_dir
@@ -139,7 +154,7 @@ def odometry(
     report = Report(f"visnav odometry: MRCLAM {Path(folder_in).name}, robot {robot}")
     config = {"sequence": str(folder_in), "robot": robot}
     with (
-        command_run(out, name, overwrite=overwrite, seed=seed, config=config) as folder,
+        command_run(out, name, overwrite=overwrite, seed=seed, config=config, log=log, rerun=rerun) as folder,
         stages(total=3) as on_stage,
     ):
         result = run_dead_reckoning(

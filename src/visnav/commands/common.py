@@ -43,12 +43,27 @@ def command_run(
     overwrite: bool = False,
     seed: int | None = None,
     config: Mapping[str, Any] | None = None,
+    log: Path | None = None,
+    rerun: Path | None = None,
 ) -> Iterator[Path]:
-    """The run folder of one command (:func:`visnav.runs.open_run`): validated, recorded, cleaned up."""
+    """The run folder of one command (:func:`visnav.runs.open_run`): validated, recorded, cleaned up.
+
+    With ``log`` (``--log FILE.mcap``) or ``rerun`` (``--rerun FILE.rrd``), the finished folder's
+    trajectories, landmarks, grid and plots are also written for a viewer
+    (:func:`visnav.eval.run_log.log_run_folder`); commands that stream their data to a log while they
+    run do that themselves instead.
+    """
     from visnav.runs import open_run
 
+    check_log(log, rerun)
     with open_run(out, default_name, overwrite=overwrite, seed=seed, config=config) as folder:
         yield folder
+        if log is not None or rerun is not None:
+            from visnav.eval.mcap_log import open_log
+            from visnav.eval.run_log import log_run_folder
+
+            with open_log(mcap=log, rerun=rerun) as viewer_log:
+                log_run_folder(folder, viewer_log)
 
 
 def check_out(out: Path | None, default_name: str, overwrite: bool) -> None:

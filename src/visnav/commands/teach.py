@@ -8,7 +8,16 @@ from typing import Annotated
 
 import typer
 
-from visnav.commands.common import OutOption, OverwriteOption, SeedOption, command_run, print_summary, stages
+from visnav.commands.common import (
+    LogOption,
+    OutOption,
+    OverwriteOption,
+    RerunOption,
+    SeedOption,
+    command_run,
+    print_summary,
+    stages,
+)
 
 TASKS = ("elevator", "serve")
 
@@ -95,6 +104,8 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         seed: SeedOption = 0,
         out: OutOption = None,
         overwrite: OverwriteOption = False,
+        log: LogOption = None,
+        rerun: RerunOption = None,
     ) -> None:
         """Teach the robot a task (paper: Iwase, Miura & Shirai), asking only for the missing knowledge, then
         let it go from floor 1 to floor 2 by itself; a second run with the stored knowledge asks nothing."""
@@ -141,7 +152,8 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
 
             with (
                 command_run(
-                    out, f"teach-elevator-trials-{trials}", overwrite=overwrite, seed=seed, config=config
+                    out, f"teach-elevator-trials-{trials}", overwrite=overwrite, seed=seed, config=config,
+                    log=log, rerun=rerun,
                 ) as folder,
                 stages(total=trials + 2) as on_stage,
             ):
@@ -178,8 +190,10 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         from visnav.pipelines.teach import teach_elevator
 
         with (
-            command_run(out, f"teach-elevator-{world}", overwrite=overwrite, seed=seed, config=config)
-            as folder,
+            command_run(
+                out, f"teach-elevator-{world}", overwrite=overwrite, seed=seed, config=config, log=log,
+                rerun=rerun,
+            ) as folder,
             stages(total=5) as on_stage,
         ):
             if import_bundle is not None:

@@ -540,11 +540,26 @@ def _write_session(
     save_bundle(folder / "knowledge.json", session.store.export_bundle(scope))
     save_json(folder / "analysis.json", session.first.to_dict())
     save_json(folder / "metrics.json", metrics)
+    _write_tracks(folder, session)
     figures = _route_figures(folder, session, scope) + _elevator_figure(folder, session, scope)
     report = Report(f"visnav teach elevator: {metrics.get('world', '')}")
     add_session_section(report, folder, session, metrics, task, figures)
     report.write(folder / "report.html")
     return report
+
+
+def _write_tracks(folder: Path, session: SessionResult) -> None:
+    """The robot's true path of each run as TUM (``trajectory_true_run1.tum``, ``..._run2.tum``; the
+    building's world frame, all floors in one plane): what ``--log`` shows in a viewer."""
+    from visnav.eval.tum import write_tum
+    from visnav.trajectory import Trajectory
+
+    for run, key in ((1, "first_true"), (2, "second_true")):
+        track = np.asarray(session.tracks.get(key, np.empty((0, 5))), dtype=float).reshape(-1, 5)
+        if track.shape[0] < 2:
+            continue
+        keep = np.concatenate([[True], np.diff(track[:, 0]) > 0])
+        write_tum(folder / f"trajectory_true_run{run}.tum", Trajectory(track[keep, 0], track[keep, 2:5]))
 
 
 def add_session_section(
