@@ -342,7 +342,7 @@ def test_a_restarted_server_resumes_and_asks_only_what_is_missing(browser, tmp_p
         page.click("#forget-route_to_hall")
         status_is = "() => window.visnav.state().network.nodes.find(n => n.name === 'route_to_hall').status"
         page.wait_for_function(f"{status_is} === 'missing'", timeout=60_000)
-        assert page.locator("#store tr[data-piece='route_to_hall']").count() == 0
+        page.wait_for_selector("#store tr[data-piece='route_to_hall']", state="detached", timeout=60_000)
         page.set_input_files("#import", str(bundle_path))
         page.wait_for_selector("#store tr[data-piece='route_to_hall']", timeout=60_000)
         assert "imported" in page.inner_text("#store tr[data-piece='route_to_hall']")
@@ -484,6 +484,7 @@ def test_two_tabs_see_one_question_and_the_second_answer_is_refused(browser, tmp
             w in r[1] for w in ("already been answered", "not the one waiting", "no question is waiting")
         )
         b.wait_for_function("() => window.visnav.state().person !== null", timeout=60_000)
+        a.wait_for_function("() => window.visnav.keyboardGuide()", timeout=60_000)
         p0 = b.evaluate("() => window.visnav.state().person")
         for _ in range(3):
             a.keyboard.press("ArrowUp")  # the map's +y

@@ -9,6 +9,7 @@
   let drawing = null; // route being drawn: [[x, y], ...] in the map frame
   let view = { cx: 0, cy: 0, s: 40 }; // map frame -> canvas: px = (x - cx) s + W/2
   let keyboardGuide = false;
+  let guideSeen = false;
   let storeSignature = "";
   let frames = 0;
 
@@ -324,7 +325,9 @@
     renderTree(s.tree);
     renderNetwork(s.network);
     renderTranscript(s.transcript);
-    if (!s.question || s.question.widget !== "guide") { if (s.phase !== "running") keyboardGuide = false; }
+    // the arrow keys stay live from this tab's keyboard answer until the guide has walked and left
+    if (s.person !== null) guideSeen = true;
+    else if (guideSeen) { keyboardGuide = false; guideSeen = false; }
     const sig = s.network.nodes.map((n) => n.name + n.status).join(",");
     if (sig !== storeSignature) { storeSignature = sig; refreshStore(); }
   }
@@ -337,5 +340,6 @@
     camToPx: (u, v) => { const r = overlay.getBoundingClientRect(), size = state.front_size; return [r.left + u * r.width / size[0], r.top + v * r.height / size[1]]; },
     state: () => state,
     frames: () => frames,
+    keyboardGuide: () => keyboardGuide,
   };
 })();
