@@ -22,7 +22,7 @@ def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess[str]]:
     out = tmp_path_factory.mktemp("demo")
-    return out, run_cli("demo", "--out", str(out), "--seed", "3")
+    return out, run_cli("demo", "--out", str(out))  # the defaults of `make demo`
 
 
 def test_demo_writes_run_folder(demo_run):
@@ -31,7 +31,7 @@ def test_demo_writes_run_folder(demo_run):
     for name in ("trajectory_gt.tum", "trajectory_odom.tum", "metrics.json", "trajectory.png", "report.html"):
         assert (out / name).stat().st_size > 0, name
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["scenario"]["seed"] == 3 and metrics["scenario"]["laps_completed"] == 3
+    assert metrics["scenario"]["seed"] == 0 and metrics["scenario"]["laps_completed"] == 3
     gt, odo = read_tum(out / "trajectory_gt.tum"), read_tum(out / "trajectory_odom.tum")
     assert len(gt) == len(odo) == metrics["odometry"]["n_poses"]
     # Fig. 6 of the SLAM paper: the odometry-only map turns by about 80 degrees over 3 laps.
@@ -58,11 +58,40 @@ def test_demo_has_a_section_per_capability(demo_run):
 
 def test_demo_is_deterministic(demo_run, tmp_path):
     out, _ = demo_run
-    proc = run_cli("demo", "--out", str(tmp_path), "--seed", "3", "--sections", "odometry")
+    proc = run_cli("demo", "--out", str(tmp_path), "--sections", "odometry")
     assert proc.returncode == 0, proc.stderr
     a = read_tum(out / "trajectory_odom.tum")
     b = read_tum(tmp_path / "trajectory_odom.tum")
     np.testing.assert_array_equal(a.poses, b.poses)
+
+
+def readme_demo_figures() -> dict[str, float]:
+    """The figures the README's Quick start says `make demo` prints (its first ```text block)."""
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = readme.split("```text\n", 1)[1].split("```", 1)[0]
+    figures = {}
+    for line in block.splitlines():
+        label, _, value = line.rpartition(" ")
+        if label.strip() and label.strip() != "run folder:":
+            figures[label.strip()] = float(value)
+    return figures
+
+
+def test_readme_quick_start_figures_are_what_the_demo_prints(demo_run):
+    _, proc = demo_run
+    assert proc.returncode == 0, proc.stderr
+    printed = {}
+    for line in proc.stdout.splitlines():
+        label, _, value = line.rpartition(" ")
+        try:
+            printed[label.strip()] = float(value)
+        except ValueError:
+            continue
+    expected = readme_demo_figures()
+    assert len(expected) >= 8, expected
+    for label, value in expected.items():
+        assert label in printed, f"README figure {label!r} is not printed by the demo"
+        assert printed[label] == pytest.approx(value, rel=0.01, abs=1e-3), label
 
 
 def test_demo_rejects_unknown_section(tmp_path):

@@ -10,7 +10,7 @@ import pytest
 
 from visnav.eval.mcap_log import RunLog
 from visnav.eval.run_log import log_run_folder
-from visnav.eval.tum import write_tum
+from visnav.eval.tum import read_tum, write_tum
 from visnav.io import save_json, save_npy
 from visnav.trajectory import Trajectory
 
@@ -88,3 +88,24 @@ def test_odometry_command_writes_a_viewer_log(require_dataset, require_extra, tm
     assert "foxglove.PosesInFrame" in schemas and "foxglove.RawImage" in schemas
     record = json.loads((tmp_path / "o" / "run.json").read_text())
     assert record["status"] == "complete"
+
+
+def test_localize_command_writes_a_viewer_log(require_extra, tmp_path):
+    """The campus localisation's estimate (every pose) and its plots reach the log."""
+    from visnav.cli import main
+
+    require_extra("mcap", "bags")
+    from mcap.reader import make_reader
+
+    log = tmp_path / "run.mcap"
+    with pytest.raises(SystemExit) as exc:
+        main(["localize", "--world", "campus", "--max-frames", "3", "--out", str(tmp_path / "l"),
+              "--log", str(log)])
+    assert exc.value.code == 0
+    with open(log, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    counts = {c.topic: summary.statistics.channel_message_counts[c.id] for c in summary.channels.values()}
+    n_est = len(read_tum(next((tmp_path / "l").rglob("*est*.tum"))))
+    pose_topics = [t for t in counts if t.endswith("/pose")]
+    assert pose_topics and counts[pose_topics[0]] == n_est > 1
+    assert any(topic.startswith("/plots/") for topic in counts)

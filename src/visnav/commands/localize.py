@@ -8,9 +8,12 @@ from typing import Annotated
 import typer
 
 from visnav.commands.common import (
+    LogOption,
     OutOption,
     OverwriteOption,
+    RerunOption,
     SeedOption,
+    check_log,
     check_out,
     command_run,
     print_summary,
@@ -60,6 +63,8 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         seed: SeedOption = 0,
         out: OutOption = None,
         overwrite: OverwriteOption = False,
+        log: LogOption = None,
+        rerun: RerunOption = None,
     ) -> None:
         """Localise on a rough map from stereo walls, vanishing points and building corners."""
         from visnav.errors import ConfigError, require_dir, require_file
@@ -69,12 +74,14 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             "montecarlo": montecarlo, "max_frames": max_frames, "route": route, "rig": rig,
             "starts": starts, "global_starts": global_starts, "frame_every": frame_every, "kitti": kitti,
         }
+        check_log(log, rerun)
+        viewer = {"log": log, "rerun": rerun}
         if kitti is not None:
-            _kitti(kitti, map_file, world, seed, out, overwrite, max_frames, config)
+            _kitti(kitti, map_file, world, seed, out, overwrite, max_frames, config, viewer)
             return
         if world == "city":
             _city(map_file, route, rig, starts, global_starts, frame_every, jobs, max_frames, seed, out,
-                  overwrite, config)
+                  overwrite, config, viewer)
             return
         if map_file is not None or images is not None or odometry is not None:
             if world is not None:
@@ -89,7 +96,9 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             require_dir(images, "stereo image folder", "--images")
             require_file(odometry, "odometry file", "--odometry")
             with (
-                command_run(out, "localize-user", overwrite=overwrite, seed=seed, config=config) as folder,
+                command_run(
+                    out, "localize-user", overwrite=overwrite, seed=seed, config=config, **viewer
+                ) as folder,
                 stages(total=3) as on_stage,
             ):
                 m = run_user_data(folder, map_file, images, odometry, on_stage=on_stage)
@@ -107,7 +116,9 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
 
         check_world(world or "campus")
         with (
-            command_run(out, "localize-campus", overwrite=overwrite, seed=seed, config=config) as folder,
+            command_run(
+                out, "localize-campus", overwrite=overwrite, seed=seed, config=config, **viewer
+            ) as folder,
             stages(total=4 if montecarlo else 3) as on_stage,
         ):
             m = run_campus(
@@ -130,7 +141,7 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
 
 
 def _city(map_file, route, rig, starts, global_starts, frame_every, jobs, max_frames, seed, out, overwrite,
-          config) -> None:  # noqa: ANN001 - the options of `localize`
+          config, viewer) -> None:  # noqa: ANN001 - the options of `localize`
     from visnav.errors import ConfigError, require_file
     from visnav.pipelines.city import load_map, make_rig, read_route
 
@@ -146,7 +157,7 @@ def _city(map_file, route, rig, starts, global_starts, frame_every, jobs, max_fr
     elif not rough.streets:
         raise ConfigError(f"--route auto: the map {map_file} has no streets; give --route FILE")
     with (
-        command_run(out, "localize-city", overwrite=overwrite, seed=seed, config=config) as folder,
+        command_run(out, "localize-city", overwrite=overwrite, seed=seed, config=config, **viewer) as folder,
         stages(total=5) as on_stage,
     ):
         from visnav.pipelines.city import run_city
@@ -170,7 +181,7 @@ def _city(map_file, route, rig, starts, global_starts, frame_every, jobs, max_fr
     print_summary(folder, lines)
 
 
-def _kitti(kitti, map_file, world, seed, out, overwrite, max_frames, config) -> None:  # noqa: ANN001
+def _kitti(kitti, map_file, world, seed, out, overwrite, max_frames, config, viewer) -> None:  # noqa: ANN001
     from visnav.errors import ConfigError, require_dir, require_file
 
     if world is not None:
@@ -185,7 +196,7 @@ def _kitti(kitti, map_file, world, seed, out, overwrite, max_frames, config) -> 
     rough = load_map(require_file(map_file, "rough map (GeoJSON or .osm)", "--map"))
     drive = read_kitti_drive(kitti)
     with (
-        command_run(out, "localize-kitti", overwrite=overwrite, seed=seed, config=config) as folder,
+        command_run(out, "localize-kitti", overwrite=overwrite, seed=seed, config=config, **viewer) as folder,
         stages(total=3) as on_stage,
     ):
         from visnav.pipelines.kitti import run_kitti

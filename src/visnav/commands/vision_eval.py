@@ -7,7 +7,17 @@ from typing import Annotated
 
 import typer
 
-from visnav.commands.common import OutOption, OverwriteOption, SeedOption, command_run, print_summary, stages
+from visnav.commands.common import (
+    LogOption,
+    OutOption,
+    OverwriteOption,
+    RerunOption,
+    SeedOption,
+    check_log,
+    command_run,
+    print_summary,
+    stages,
+)
 
 _METHOD_SETS = {"bm": ("bm",), "sgbm": ("sgbm",), "both": ("bm", "sgbm"), "all": ("bm", "sgbm", "numpy")}
 
@@ -53,6 +63,8 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         seed: SeedOption = 0,
         out: OutOption = None,
         overwrite: OverwriteOption = False,
+        log: LogOption = None,
+        rerun: RerunOption = None,
     ) -> None:
         """Bad-pixel rate, density and time of SAD block matching (and SGBM) on a pair with ground truth."""
         from visnav.errors import ConfigError
@@ -60,6 +72,7 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         from visnav.io import save_json
         from visnav.pipelines.vision_eval import run_stereo_eval
 
+        check_log(log, rerun)
         if method not in _METHOD_SETS:
             raise ConfigError(f"--method ({method!r}) must be one of: {', '.join(_METHOD_SETS)}")
         if block_size % 2 == 0 or not 5 <= block_size <= 255:
@@ -75,7 +88,8 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         }
         with (
             command_run(
-                out, f"eval-stereo-{stereo_pair.name}", overwrite=overwrite, seed=seed, config=config
+                out, f"eval-stereo-{stereo_pair.name}", overwrite=overwrite, seed=seed, config=config,
+                log=log, rerun=rerun,
             ) as folder,
             stages(total=2) as on_stage,
         ):
@@ -122,6 +136,8 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         seed: SeedOption = 0,
         out: OutOption = None,
         overwrite: OverwriteOption = False,
+        log: LogOption = None,
+        rerun: RerunOption = None,
     ) -> None:
         """Manhattan vanishing points on York Urban: matched angular error and AA@3/5/10."""
         from visnav.datasets.paths import dataset_dir
@@ -130,14 +146,17 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         from visnav.io import save_json
         from visnav.pipelines.vision_eval import run_vp_eval
 
+        check_log(log, rerun)
         if split not in ("present", "test", "train"):
             raise ConfigError(f"--split ({split!r}) must be one of: present, test, train")
         york_dir = require_dir(york, "York Urban folder", "--york") if york else dataset_dir("YorkUrbanDB")
         report = Report(f"visnav eval vanishing-points: {Path(york_dir).name}")
         config = {"york": york_dir, "limit": limit, "split": split}
         with (
-            command_run(out, "eval-vanishing-points", overwrite=overwrite, seed=seed, config=config)
-            as folder,
+            command_run(
+                out, "eval-vanishing-points", overwrite=overwrite, seed=seed, config=config, log=log,
+                rerun=rerun,
+            ) as folder,
             stages(total=(limit or 10)) as on_stage,
         ):
             metrics = run_vp_eval(

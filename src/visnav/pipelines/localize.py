@@ -185,7 +185,7 @@ def plot_table1(path: Path, rough: RoughMap, result: Table1Result) -> Path:
     t = result.true_pose
     ax.plot(t[0], t[1], marker="*", color="gold", markeredgecolor="k", markersize=12, label="true pose")
     ax.arrow(t[0], t[1], 3 * np.cos(t[2]), 3 * np.sin(t[2]), head_width=0.8, color="k")
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal", adjustable="box")  # fixed limits: the box adapts, not the data range
     ax.set_xlim(t[0] - 35, t[0] + 25)
     ax.set_ylim(t[1] - 25, t[1] + 30)
     ax.grid(True, alpha=0.4)
