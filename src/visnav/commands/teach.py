@@ -246,7 +246,14 @@ def _serve(
     """``visnav teach serve``: the console until Ctrl-C; its run folder keeps the dialogue and the figures
     (question-to-robot times), the store (``--db``, default ``runs/teach-serve-<world>.sqlite``) lives on."""
     from visnav.commands.common import check_out
-    from visnav.console.server import serve
+    from visnav.errors import ConfigError
+
+    try:
+        from visnav.console.server import serve
+    except ModuleNotFoundError as exc:
+        if exc.name not in ("starlette", "uvicorn"):
+            raise
+        raise ConfigError(f"visnav teach serve needs {exc.name}: pip install 'visnav[console]'") from None
     from visnav.console.session import ConsoleSession
     from visnav.io import atomic_write_text, save_json
 
