@@ -212,30 +212,59 @@ def test_nan_and_outlier_bearings_are_counted_rejections(rng):
     assert np.all(np.isfinite(slam.ekf_.P))
 
 
-def test_a_landmark_gated_out_repeatedly_is_started_afresh(rng):
-    """A landmark made confident at a wrong place is removed after ``reseed_after`` gated bearings in a
-    row, then re-initialised from the next bearing; fewer failures in a row keep it."""
-    lm = np.array([2.0, 0.6])
+def _two_landmark_slam(rng):
+    """An inverse-depth EKF that has mapped landmarks 1 and 2 with parallax; returns (slam, pose, lms)."""
+    lms = {1: np.array([2.0, 0.6]), 2: np.array([2.5, -0.8])}
     slam = BearingOnlySlam(bearing_sigma_rad=0.01, init_mode="inverse-depth").reset(
         [0, 0, 0], np.eye(3) * 1e-6
     )
     x = np.zeros(3)
     for _ in range(6):
-        slam.observe(1, float(np.arctan2(lm[1] - x[1], lm[0] - x[0]) - x[2]), rng)
+        for lid, lm in lms.items():
+            slam.observe(lid, float(np.arctan2(lm[1] - x[1], lm[0] - x[0]) - x[2]), rng)
         slam.predict(0.0, 0.3, 0.5)
         slam.predict(0.2, 0.0, 0.5)
         x = arc_step(arc_step(x, 0.0, 0.15), 0.1, 0.0)
-    wrong = float(wrap_angle(np.arctan2(lm[1] - x[1], lm[0] - x[0]) - x[2] + 1.5))
+    return slam, x, lms
+
+
+def _bearing(x, lm, offset=0.0):
+    return float(wrap_angle(np.arctan2(lm[1] - x[1], lm[0] - x[0]) - x[2] + offset))
+
+
+def test_a_landmark_gated_out_repeatedly_is_started_afresh(rng):
+    """A landmark made confident at a wrong place is removed after ``reseed_after`` gated bearings in a
+    row while the robot agrees with another landmark, then re-initialised from the next bearing."""
+    slam, x, lms = _two_landmark_slam(rng)
     reseed_after = slam.initializer_.reseed_after
     assert reseed_after == 5
     for _ in range(reseed_after - 1):
-        assert slam.observe(1, wrong, rng) == "rejected"
+        assert slam.observe(1, _bearing(x, lms[1], 1.5), rng) == "rejected"
+        assert slam.observe(2, _bearing(x, lms[2]), rng) == "updated"  # the robot agrees with landmark 2
     assert slam.ekf_.has_landmark(1) and slam.stats_.n_reseeded == 0
-    assert slam.observe(1, wrong, rng) == "rejected"
+    assert slam.observe(1, _bearing(x, lms[1], 1.5), rng) == "rejected"
     assert not slam.ekf_.has_landmark(1) and slam.stats_.n_reseeded == 1
-    assert slam.observe(1, wrong, rng) == "registered"  # started afresh on the new ray
+    assert slam.observe(1, _bearing(x, lms[1], 1.5), rng) == "registered"  # started afresh on the new ray
     assert slam.ekf_.has_landmark(1) and 1 in slam.n_updates_
     assert np.all(np.isfinite(slam.ekf_.P))
+
+
+def test_a_landmark_is_not_reseeded_while_nothing_agrees_with_the_robot(rng):
+    """Every landmark in view gated (the robot's heading slipped beyond its noise model): re-seeding would
+    re-anchor good landmarks at the wrong heading, so they are kept; once the robot's covariance has
+    grown enough, their bearings are accepted again and correct it."""
+    slam, x, lms = _two_landmark_slam(rng)
+    slip = 0.5  # the true heading is 0.5 rad behind the filter's: every bearing reads 0.5 rad more
+    for _ in range(3 * slam.initializer_.reseed_after):
+        for lid in (1, 2):
+            assert slam.observe(lid, _bearing(x, lms[lid], slip), rng) == "rejected"
+    assert slam.ekf_.has_landmark(1) and slam.ekf_.has_landmark(2) and slam.stats_.n_reseeded == 0
+    for _ in range(20):  # the robot turns on the spot a little, its heading variance grows
+        slam.predict(0.0, 0.3, 0.5)
+        slam.predict(0.0, -0.3, 0.5)
+    outcomes = [slam.observe(lid, _bearing(x, lms[lid], slip), rng) for lid in (1, 2) for _ in range(5)]
+    assert "updated" in outcomes
+    assert abs(float(wrap_angle(slam.ekf_.robot_mean[2] - (x[2] - slip)))) < 0.1
 
 
 def test_particle_mode_rejects_bearings_inconsistent_with_the_cloud(rng):

@@ -9,12 +9,19 @@ import numpy as np
 import pytest
 
 from visnav.errors import ConfigError
-from visnav.estimation import BearingModel, UnicycleModel, integrate_odometry
+from visnav.estimation import BearingModel, UnicycleModel, integrate_odometry, nees
 from visnav.eval.metrics import ate
 from visnav.geometry import arc_step, relative, wrap_angle
 from visnav.sensors import OdometryLog
-from visnav.slam.factors import bearing_error, between_error, control_covariances, odometry_between_factors
-from visnav.slam.models import RateOdometryModel
+from visnav.slam.factors import (
+    bearing_error,
+    between_error,
+    control_covariances,
+    inverse_depth_bearing_error,
+    inverse_depth_points,
+    odometry_between_factors,
+)
+from visnav.slam.models import InverseDepthBearingModel, RateOdometryModel
 from visnav.slam.smoother import (
     ArrowSolver,
     BearingOnlySmoother,
@@ -25,7 +32,7 @@ from visnav.trajectory import Trajectory
 
 START_COV = np.diag([1e-6, 1e-6, 1e-6])
 SIGMA = 0.01
-MOTION = RateOdometryModel(k_ds=0.05, k_dth=0.05, k_dth_ds=0.05, k_dt_v=0.005, k_dt_w=0.005)
+MOTION = RateOdometryModel(k_ds=0.05, k_dth=0.05, k_dth_ds=0.05, k_dt_v=0.005, k_dt_w=0.005, k_dth_spot=0.1)
 
 
 @dataclass
@@ -57,6 +64,34 @@ def make_problem(seed: int, duration_s: float = 60.0) -> Problem:
     lms = {10 + j: centre + 4.0 * np.array([np.cos(a), np.sin(a)]) for j, a in enumerate(ang)}
     ts, ids, zs = [], [], []
     for i in range(0, t.size, 4):  # 5 Hz camera
+        for lid, p in lms.items():
+            d = p - poses[i, :2]
+            b = wrap_angle(np.arctan2(d[1], d[0]) - poses[i, 2])
+            if abs(b) < np.radians(60) and np.hypot(*d) < 8.0:
+                ts.append(t[i])
+                ids.append(lid)
+                zs.append(float(b + SIGMA * rng.standard_normal()))
+    return Problem(Trajectory(t, poses), odo, np.array(ts), np.array(ids), np.array(zs), lms)
+
+
+def consistent_problem(seed: int, duration_s: float = 60.0) -> Problem:
+    """The loop of :func:`make_problem` with odometry noise drawn from ``MOTION`` itself and no bias: the
+    smoother's model is then the truth, so its errors must match its covariances."""
+    rng = np.random.default_rng(seed)
+    dt = 0.05
+    t = np.arange(0.0, duration_s, dt)
+    v, w = np.full(t.size, 0.4), 0.4 * np.sin(2 * np.pi * t / 30.0) + 0.15
+    noise = np.array([rng.multivariate_normal(np.zeros(2), MOTION.control_cov(np.array([a, b]), dt))
+                      for a, b in zip(v, w, strict=True)])
+    poses = np.zeros((t.size, 3))
+    for i in range(1, t.size):
+        poses[i] = arc_step(poses[i - 1], v[i - 1] * dt, w[i - 1] * dt)
+    odo = OdometryLog(t, v + noise[:, 0], w + noise[:, 1])
+    ang = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    centre = poses[:, :2].mean(axis=0)
+    lms = {10 + j: centre + 4.0 * np.array([np.cos(a), np.sin(a)]) for j, a in enumerate(ang)}
+    ts, ids, zs = [], [], []
+    for i in range(0, t.size, 4):
         for lid, p in lms.items():
             d = p - poses[i, :2]
             b = wrap_angle(np.arctan2(d[1], d[0]) - poses[i, 2])
@@ -119,6 +154,33 @@ def test_bearing_factor_matches_the_ekf_model_and_finite_differences(rng):
 
         num = numeric_jacobian(f, np.concatenate([poses[i], points[i]]))
         np.testing.assert_allclose(num[0], np.concatenate([j_pose[i], j_point[i]]), atol=1e-6)
+
+
+def test_inverse_depth_bearing_factor_matches_the_ekf_model_and_finite_differences(rng):
+    poses = np.column_stack([rng.uniform(-3, 3, 20), rng.uniform(-3, 3, 20), rng.uniform(-np.pi, np.pi, 20)])
+    centres = rng.uniform(-3, 3, (20, 2))
+    lms = np.column_stack([rng.uniform(-np.pi, np.pi, 20), rng.uniform(0.05, 1.5, 20)])
+    z = rng.uniform(-1, 1, 20)
+    err, j_pose, j_lm = inverse_depth_bearing_error(poses, centres, lms, z)
+    model = InverseDepthBearingModel(sigma_rad=SIGMA)
+    for i in range(20):
+        l4 = np.array([*centres[i], *lms[i]])  # the EKF's [x0, y0, phi, rho] with [x0, y0] held fixed
+        assert err[i] == pytest.approx(float(wrap_angle(model.predict(poses[i], l4)[0] - z[i])), abs=1e-12)
+        H_r, H_l = model.jacobians(poses[i], l4)
+        np.testing.assert_allclose(j_pose[i], H_r[0], atol=1e-12)
+        np.testing.assert_allclose(j_lm[i], H_l[0, 2:], atol=1e-12)
+
+        def f(x, i=i):
+            return inverse_depth_bearing_error(x[None, :3], centres[i : i + 1], x[None, 3:], z[i : i + 1])[0]
+
+        num = numeric_jacobian(f, np.concatenate([poses[i], lms[i]]))
+        np.testing.assert_allclose(num[0], np.concatenate([j_pose[i], j_lm[i]]), atol=1e-6)
+    points, J = inverse_depth_points(centres, lms)
+    for i in range(20):
+        num = numeric_jacobian(lambda x, i=i: inverse_depth_points(centres[i : i + 1], x[None])[0][0], lms[i])
+        np.testing.assert_allclose(J[i], num, atol=1e-6)
+        # the point is on the first ray, at depth 1 / rho
+        np.testing.assert_allclose(np.hypot(*(points[i] - centres[i])), 1.0 / lms[i, 1], rtol=1e-12)
 
 
 def test_between_factor_jacobians_finite_differences(rng):
@@ -197,13 +259,19 @@ def test_block_tridiagonal_inverse_blocks_equal_the_dense_inverse(rng):
         np.testing.assert_allclose(blocks[k], inv[k * d : (k + 1) * d, k * d : (k + 1) * d], atol=1e-10)
 
 
+def _window_information(sm):
+    """``J^T J`` of the final window (the whole graph for a batch smoother) and its pose count."""
+    g = sm.graph_
+    rows = sm._window_rows(g)
+    J, _, _ = sm._linearise(g.poses[g.n_first : g.n_active], g.landmarks, g, sm.between_, rows)
+    return (J.T @ J).tocsr(), rows.n_pose
+
+
 def test_arrow_solver_equals_a_dense_solve(solved, rng):
     sm, _ = solved
-    g = sm.graph_
-    J, _, _ = sm._linearise(g.poses[: g.n_active], g.landmarks, g, sm.between_)
-    H = (J.T @ J).tocsr()
+    H, n = _window_information(sm)
     b = rng.normal(size=H.shape[0])
-    x = ArrowSolver(H, 3 * g.n_active).solve(b)
+    x = ArrowSolver(H, 3 * n).solve(b)
     np.testing.assert_allclose(x, np.linalg.solve(H.toarray(), b), rtol=1e-6, atol=1e-9)
 
 
@@ -238,30 +306,106 @@ def test_smoother_beats_dead_reckoning_on_a_synthetic_loop(problem, solved):
     assert np.all(np.linalg.eigvalsh(res.pose_covs) > 0)
 
 
-def test_covariances_are_the_blocks_of_the_inverse_information(solved):
-    """Schur complement + block-tridiagonal recursion == the dense inverse of J^T J at the solution."""
-    sm, res = solved
+def test_covariances_are_the_blocks_of_the_inverse_information(problem):
+    """Schur complement + block-tridiagonal recursion == the dense inverse of J^T J at the solution (batch);
+    landmark covariances carried from inverse depth to the point by the Jacobian of the point."""
+    sm = smoother(window_s=None)
+    res = sm.run(problem.odometry, problem.t, problem.ids, problem.z,
+                 start_pose=problem.truth.poses[0], start_cov=START_COV)
     g = sm.graph_
-    J, _, _ = sm._linearise(g.poses[: g.n_active], g.landmarks, g, sm.between_)
-    cov = np.linalg.inv((J.T @ J).toarray())
-    n = g.n_active
+    H, n = _window_information(sm)
+    cov = np.linalg.inv(H.toarray())
+    _, J = inverse_depth_points(g.lm_centre, g.landmarks)
     for j, lid in enumerate(g.landmark_ids):
         s = 3 * n + 2 * j
-        np.testing.assert_allclose(res.landmarks[lid].cov, cov[s : s + 2, s : s + 2], rtol=1e-6, atol=1e-12)
+        expect = J[j] @ cov[s : s + 2, s : s + 2] @ J[j].T
+        np.testing.assert_allclose(res.landmarks[lid].cov, expect, rtol=1e-6, atol=1e-12)
     for k in (0, n // 3, n - 1):
         np.testing.assert_allclose(
             sm.node_covs_[k], cov[3 * k : 3 * k + 3, 3 * k : 3 * k + 3], rtol=1e-5, atol=1e-12
         )
 
 
-def test_landmark_errors_are_consistent_with_their_covariances(problem, solved):
-    _, res = solved
-    d2 = [
-        float(e @ np.linalg.solve(lm.cov, e))
-        for i, lm in res.landmarks.items()
-        for e in [lm.mean_xy - problem.landmarks[i]]
-    ]
-    assert 0.1 < np.mean(d2) < 8.0  # 2 dof: 2 expected; loose, one seed
+@pytest.fixture(scope="module")
+def consistent_runs():
+    """Four runs of the consistent loop, batch: (problem, result) pairs."""
+    out = []
+    for seed in range(4):
+        p = consistent_problem(seed)
+        res = smoother(window_s=None).run(p.odometry, p.t, p.ids, p.z, start_pose=p.truth.poses[0],
+                                          start_cov=START_COV)
+        out.append((p, res))
+    return out
+
+
+def test_landmark_and_pose_errors_are_consistent_with_their_covariances(consistent_runs):
+    """Odometry noise drawn from the smoother's own model: over 4 runs (32 landmarks, 2 dof) the mean
+    landmark NEES is about 2 and the mean robot-pose NEES (3 dof) about 3 (measured: 2.3 and 2.8). The
+    bands are wide for the correlation within a run, and still fail on a covariance 3x too large or too
+    small, on the landmark block without its Schur complement or without the inverse-depth Jacobian,
+    and on pose marginals missing the landmarks' share."""
+    lm_nees, pose_nees = [], []
+    for p, res in consistent_runs:
+        for i, lm in res.landmarks.items():
+            e = lm.mean_xy - p.landmarks[i]
+            lm_nees.append(float(e @ np.linalg.solve(lm.cov, e)))
+        err = res.trajectory.poses - p.truth.interpolate(res.trajectory.t_s).poses
+        err[:, 2] = wrap_angle(err[:, 2])
+        pose_nees.append(float(np.mean(nees(err, res.pose_covs))))
+    assert len(lm_nees) == 32
+    assert 1.0 < np.mean(lm_nees) < 4.5, lm_nees
+    assert 1.5 < np.mean(pose_nees) < 6.0, pose_nees
+
+
+def test_fixed_lag_equals_batch_when_it_converges_before_marginalising():
+    """A 10-s window (most keyframes marginalised), each window solved to convergence: the back-substituted
+    trajectory, the map and the covariances agree with the batch solve; the window stays bounded."""
+    problem = consistent_problem(5)
+    kw = {"online_iterations": 30, "max_iterations": 50}
+    args = (problem.odometry, problem.t, problem.ids, problem.z)
+    batch = smoother(window_s=None, **kw)
+    rb = batch.run(*args, start_pose=problem.truth.poses[0], start_cov=START_COV)
+    lag = smoother(window_s=10.0, **kw)
+    rl = lag.run(*args, start_pose=problem.truth.poses[0], start_cov=START_COV)
+    assert lag.n_marginalised_ > 0.7 * lag.n_nodes_
+    d = rl.trajectory.poses - rb.trajectory.poses
+    d[:, 2] = wrap_angle(d[:, 2])
+    assert np.abs(d[:, :2]).max() < 0.02 and np.abs(d[:, 2]).max() < 0.005
+    for lid, lm in rb.landmarks.items():
+        assert np.hypot(*(rl.landmarks[lid].mean_xy - lm.mean_xy)) < 0.02
+        np.testing.assert_allclose(rl.landmarks[lid].cov, lm.cov, rtol=0.1, atol=0.05 * np.abs(lm.cov).max())
+    for k in range(0, lag.n_nodes_, 50):
+        scale = np.abs(batch.node_covs_[k]).max()
+        np.testing.assert_allclose(lag.node_covs_[k], batch.node_covs_[k], rtol=0.1, atol=0.05 * scale)
+    # the window never holds more than window_s + solve_every_s of keyframes
+    t = lag._t_nodes
+    assert lag.graph_.n_active - lag.graph_.n_first <= np.count_nonzero(t >= t[-1] - 16.0)
+
+
+def test_a_landmark_seen_from_one_place_corrects_the_heading():
+    """Turning on the spot with a 10 % over-turning odometry, one landmark in view at every turn, never
+    from anywhere else: with no baseline it cannot be triangulated, yet its bearings fix the heading."""
+    dt, turn_rate = 0.05, 0.3
+    t = np.arange(0.0, 60.0, dt)
+    theta = turn_rate * t
+    odo = OdometryLog(t, np.zeros(t.size), np.full(t.size, turn_rate / 0.9))
+    lm = np.array([3.0, 1.0])
+    keep = np.arange(0, t.size, 4)
+    b = wrap_angle(np.arctan2(lm[1], lm[0]) - theta[keep])
+    seen = np.abs(b) < 0.5
+    rng = np.random.default_rng(3)
+    z = b[seen] + 0.01 * rng.standard_normal(seen.sum())
+    motion = RateOdometryModel(
+        k_ds=0.01, k_dth=0.05, k_dth_ds=0.0, k_dt_v=0.002, k_dt_w=0.005, k_dth_spot=0.2
+    )
+    sm = BearingOnlySmoother(bearing_sigma_rad=0.01, motion=motion)
+    res = sm.run(odo, t[keep][seen], np.full(seen.sum(), 7), z, start_pose=[0, 0, 0], start_cov=START_COV)
+    err = np.abs(wrap_angle(res.trajectory.poses[:, 2] - theta))
+    dead = np.abs(wrap_angle(turn_rate / 0.9 * t - theta))
+    last_seen = t[keep][seen][-1]
+    assert dead[t <= last_seen].max() > 1.0  # the odometry is off by more than a radian
+    assert err[t <= last_seen].max() < 0.05
+    assert not res.landmarks[7].registered  # its position is not known: not part of the map
 
 
 def _relabelled(problem, when):
@@ -293,9 +437,12 @@ def test_robust_loss_rejects_wrong_identities(problem):
     assert err_ls > 1.5 * err_huber
 
 
-def test_initialisation_trims_wrong_identities(problem):
-    """Wrong identities in a landmark's buffer before it is mapped are trimmed from its triangulation."""
+def test_wrong_identities_among_the_first_bearings_do_not_place_the_landmark(problem):
+    """The first eight bearings reported as landmark 14 are wrong identities: they never agree, so the
+    landmark waits (counted in ``n_rejected_init``) and enters on its true bearings, even with plain least
+    squares."""
     ids, z, wrong = _relabelled(problem, lambda t: t < 15.0)
+    assert np.array_equal(np.flatnonzero(ids == 14)[:8], wrong)
     err, res = _landmark_error(problem, ids, z, 14, loss="linear")
     assert res.stats.n_rejected_init >= len(wrong)
     assert err < 0.1
@@ -319,7 +466,8 @@ def test_nan_bearing_is_a_counted_rejection(problem):
         ({"loss": "l2"}, "loss"),
         ({"bearing_sigma_rad": -1.0}, "bearing_sigma_rad"),
         ({"online_iterations": 1.5}, "online_iterations"),
-        ({"init_min_sightings": 1}, "init_min_sightings"),
+        ({"window_s": -5.0}, "window_s"),
+        ({"sigma_rho": 0.0}, "sigma_rho"),
     ],
 )
 def test_bad_configuration_is_a_clear_error(kwargs, match):

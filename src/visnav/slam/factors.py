@@ -31,6 +31,8 @@ __all__ = [
     "bearing_error",
     "between_error",
     "control_covariances",
+    "inverse_depth_bearing_error",
+    "inverse_depth_points",
     "odometry_between_factors",
     "sqrt_information",
 ]
@@ -60,6 +62,55 @@ def bearing_error(
     j_pose = np.column_stack([d[:, 1] / q, -d[:, 0] / q, -np.ones_like(q)])
     j_point = np.column_stack([-d[:, 1] / q, d[:, 0] / q])
     return err, j_pose, j_point
+
+
+def inverse_depth_bearing_error(
+    poses: FloatArray, centres: FloatArray, landmarks: FloatArray, z_rad: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Bearing errors to M landmarks in inverse depth about fixed centres, and their Jacobians.
+
+    A landmark ``l = [phi, rho]`` about its centre ``c`` (the place it was first seen from, a constant)
+    is the point ``c + [cos phi, sin phi] / rho``: Civera et al.'s inverse-depth landmark (IEEE T-RO 2008;
+    :class:`~visnav.slam.models.InverseDepthBearingModel` with ``[x0, y0] = c`` held fixed), in which a
+    bearing is close to linear even while the depth is unknown. With
+    ``d = rho (c - p) + [cos phi, sin phi]`` and ``q = |d|^2`` the error is
+    ``atan2(d_y, d_x) - theta - z`` and the Jacobians (the model's Eq. 15-17 pattern)::
+
+        d/d[x, y, theta] = [rho d_y / q, -rho d_x / q, -1]
+        d/d[phi, rho]    = [(d_x cos phi + d_y sin phi) / q, (d_x (c_y - y) - d_y (c_x - x)) / q]
+
+    Parameters
+    ----------
+    poses : ndarray of shape (M, 3), the observing robot poses.
+    centres : ndarray of shape (M, 2), each landmark's centre, world frame, metres.
+    landmarks : ndarray of shape (M, 2), ``[phi_rad, rho_per_m]``.
+    z_rad : ndarray of shape (M,), measured bearings, robot frame.
+
+    Returns
+    -------
+    (error (M,) rad wrapped to [-pi, pi), J_pose (M, 3), J_landmark (M, 2)).
+    """
+    phi, rho = landmarks[:, 0], landmarks[:, 1]
+    c, s = np.cos(phi), np.sin(phi)
+    ax, ay = centres[:, 0] - poses[:, 0], centres[:, 1] - poses[:, 1]
+    dx, dy = rho * ax + c, rho * ay + s
+    q = np.maximum(dx * dx + dy * dy, 1e-18)
+    err = wrap_angle(np.arctan2(dy, dx) - poses[:, 2] - z_rad)
+    j_pose = np.column_stack([rho * dy / q, -rho * dx / q, -np.ones_like(q)])
+    j_lm = np.column_stack([(dx * c + dy * s) / q, (dx * ay - dy * ax) / q])
+    return err, j_pose, j_lm
+
+
+def inverse_depth_points(centres: FloatArray, landmarks: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Points ``c + [cos phi, sin phi] / rho`` (L, 2) of inverse-depth landmarks and their Jacobians
+    ``d point / d [phi, rho]`` (L, 2, 2)."""
+    phi, rho = landmarks[:, 0], landmarks[:, 1]
+    c, s = np.cos(phi), np.sin(phi)
+    points = centres + np.column_stack([c, s]) / rho[:, None]
+    J = np.zeros((phi.size, 2, 2))
+    J[:, 0, 0], J[:, 0, 1] = -s / rho, -c / rho**2
+    J[:, 1, 0], J[:, 1, 1] = c / rho, -s / rho**2
+    return points, J
 
 
 def between_error(
@@ -109,9 +160,7 @@ def control_covariances(motion: MotionModel, v: FloatArray, w: FloatArray, dt: F
     ``control_cov``, interval by interval.
     """
     if isinstance(motion, RateOdometryModel):
-        ds, dth = np.abs(v) * dt, np.abs(w) * dt
-        var_ds = motion.k_ds**2 * ds + motion.k_dt_v**2 * dt
-        var_dth = motion.k_dth**2 * dth + motion.k_dth_ds**2 * ds + motion.k_dt_w**2 * dt
+        var_ds, var_dth = motion.increment_variances(v * dt, w * dt, dt)
         out = np.zeros((v.shape[0], 2, 2))
         out[:, 0, 0] = var_ds / dt**2
         out[:, 1, 1] = var_dth / dt**2

@@ -24,8 +24,15 @@ from the point >= ``init_min_parallax_deg``, the point in front of every pose at
 ``[init_min_depth_m, init_max_range_m]``, RMS ray distance <= ``init_max_rms_m``). The baseline and
 depth tests reject the false intersections that rays from a robot turning on the spot produce
 (MRCLAM Dataset 6 robot 2: seven landmarks "found" 0.1-0.9 m from the robot without them).
+A landmark also waits until its bearings *constrain* it: the largest standard deviation of the
+intersection (from ``sigma_bearing_rad`` and the ray geometry, :func:`ray_relative_sigma`) at most
+``init_max_relative_sigma`` of its depth. A point seen from one place only (a robot turning on the spot)
+is left out of the graph, where iSAM2 would stop with ``IndeterminateSystemException``; so is a far
+point seen over a short baseline whose rays are nearly parallel.
 Then the landmark and *all* its buffered bearings enter the graph (no bearing is wasted by the
-delayed initialisation).
+delayed initialisation). Should GTSAM still refuse a landmark (``IndeterminateSystemException`` naming
+it, in iSAM2 or in the batch pass), the landmark and its factors are taken out, the solver is rebuilt
+from the remaining factors, and the run goes on; ``GtsamBearingResult.refused`` reports it.
 Buffers longer than ``init_max_buffer`` drop their oldest bearing (counted).
 
 The incremental pass runs iSAM2 (Kaess et al., IJRR 2012) node by node; with ``batch_refine`` the
@@ -35,6 +42,8 @@ whole graph is then optimised once more by Levenberg-Marquardt from the iSAM2 es
 
 from __future__ import annotations
 
+import math
+import re
 import time
 from dataclasses import dataclass, field
 
@@ -47,7 +56,13 @@ from visnav.geometry import compose, relative
 from visnav.sensors import OdometryLog, RangeBearingLog
 from visnav.trajectory import Trajectory
 
-__all__ = ["GtsamBearingSlam", "GtsamBearingResult", "GtsamUnavailableError", "triangulate_bearings"]
+__all__ = [
+    "GtsamBearingResult",
+    "GtsamBearingSlam",
+    "GtsamUnavailableError",
+    "ray_relative_sigma",
+    "triangulate_bearings",
+]
 
 
 class GtsamUnavailableError(VisnavError):
@@ -113,6 +128,8 @@ class GtsamBearingResult:
     n_nodes, n_bearings, n_bearings_used, n_bearings_buffered_dropped, n_bearings_never_used : int
     n_landmarks : int
     runtime_s, isam_s, batch_s : float
+    refused : dict[int, str], landmarks GTSAM refused (``IndeterminateSystemException``) and why; they are
+        not in ``landmarks``. n_bearings_refused : int, their bearings (factors taken out, later ones).
     """
 
     trajectory: Trajectory
@@ -129,6 +146,8 @@ class GtsamBearingResult:
     isam_s: float
     batch_s: float
     config: dict[str, float | int | bool] = field(default_factory=dict)
+    refused: dict[int, str] = field(default_factory=dict)
+    n_bearings_refused: int = 0
 
 
 @dataclass(frozen=True)
@@ -151,13 +170,14 @@ class GtsamBearingSlam:
     init_min_baseline_m: float = 0.3
     init_max_rms_m: float = 0.3
     init_max_buffer: int = 200
+    init_max_relative_sigma: float = 0.1
     relinearize_threshold: float = 0.01
     batch_refine: bool = True
 
     def __post_init__(self) -> None:
         for name in ("keyframe_dt_s", "sigma_bearing_rad", "huber_k", "odo_xy_floor_m", "odo_theta_floor_rad",
                      "init_min_parallax_deg", "init_max_range_m", "init_min_depth_m", "init_min_baseline_m",
-                     "init_max_rms_m", "relinearize_threshold"):
+                     "init_max_rms_m", "init_max_relative_sigma", "relinearize_threshold"):
             check_positive(name, getattr(self, name))
         for name in ("odo_xy_per_m", "odo_theta_per_rad", "odo_theta_per_m"):
             if not getattr(self, name) >= 0:
@@ -207,6 +227,11 @@ class GtsamBearingSlam:
             ``T_world_robot`` at ``t_start_s`` (defines the map frame).
         t_start_s : float, optional
             Start time (default: the first odometry time).
+
+        A landmark GTSAM refuses anyway (``IndeterminateSystemException`` naming it, in iSAM2 or in the
+        batch pass) is taken out of the graph with all its bearings, the solver rebuilt from the rest,
+        and the landmark reported in ``refused`` with GTSAM's reason; its later bearings are counted in
+        ``n_bearings_refused``. Any other GTSAM error propagates.
         """
         gtsam = _gtsam()
         from gtsam.symbol_shorthand import L, X
@@ -231,85 +256,53 @@ class GtsamBearingSlam:
         for i in order.tolist():
             by_node.setdefault(int(node_of[i]), []).append(i)
 
-        bearing_noise = gtsam.noiseModel.Robust.Create(
-            gtsam.noiseModel.mEstimator.Huber.Create(self.huber_k),
-            gtsam.noiseModel.Isotropic.Sigma(1, self.sigma_bearing_rad),
-        )
-        params = gtsam.ISAM2Params()
-        params.setRelinearizeThreshold(self.relinearize_threshold)
-        isam = gtsam.ISAM2(params)
-        full = gtsam.NonlinearFactorGraph()
-        graph = gtsam.NonlinearFactorGraph()
-        values = gtsam.Values()
-        prior = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(self.prior_sigmas, dtype=float))
-        graph.add(gtsam.PriorFactorPose2(X(0), gtsam.Pose2(*start), prior))
-        values.insert(X(0), gtsam.Pose2(*start))
-        current = start.copy()
-        est = np.zeros((t_nodes.size, 3))
-        est[0] = start
-        buffers: dict[int, list[tuple[int, float]]] = {}
-        initialised: set[int] = set()
-        n_used = n_dropped = 0
-
-        def add(factor: object) -> None:
-            graph.add(factor)
-            full.add(factor)
-
-        full.add(graph.at(0))
+        st = _RunState(gtsam, self, L, X, start, t_nodes.size)
         for k in range(t_nodes.size):
             if k > 0:
-                factor = gtsam.BetweenFactorPose2(
+                st.add(gtsam.BetweenFactorPose2(
                     X(k - 1), X(k), gtsam.Pose2(*steps[k - 1]), gtsam.noiseModel.Diagonal.Sigmas(sig[k - 1])
-                )
-                add(factor)
-                current = compose(current, steps[k - 1])
-                values.insert(X(k), gtsam.Pose2(*current))
+                ), None)
+                st.insert(X(k), gtsam.Pose2(*compose(st.current, steps[k - 1])))
             touched = []
             for i in by_node.get(k, []):
                 lm = int(bearings.subject[i])
                 z = float(bearings.bearing_rad[i])
-                if lm in initialised:
-                    add(gtsam.BearingFactor2D(X(k), L(lm), gtsam.Rot2(z), bearing_noise))
-                    n_used += 1
+                if lm in st.refused:
+                    st.n_refused += 1
+                elif lm in st.initialised:
+                    st.add(gtsam.BearingFactor2D(X(k), L(lm), gtsam.Rot2(z), st.bearing_noise), lm)
+                    st.n_used += 1
                 else:
-                    buf = buffers.setdefault(lm, [])
+                    buf = st.buffers.setdefault(lm, [])
                     buf.append((k, z))
                     if len(buf) > self.init_max_buffer:
                         buf.pop(0)
-                        n_dropped += 1
+                        st.n_dropped += 1
                     touched.append(lm)
-            isam.update(graph, values)
-            graph = gtsam.NonlinearFactorGraph()
-            values.clear()
-            p = isam.calculateEstimatePose2(X(k))
-            current = np.array([p.x(), p.y(), p.theta()])
-            est[k] = current
+            st.update()
+            p = st.isam.calculateEstimatePose2(X(k))
+            st.current = np.array([p.x(), p.y(), p.theta()])
             for lm in dict.fromkeys(touched):
-                n_used += self._try_init(
-                    gtsam, isam, lm, buffers, initialised, values, add, bearing_noise, X, L
-                )
-        if graph.size() or values.size():
-            isam.update(graph, values)
+                self._try_init(st, lm)
+        st.update()
         isam_s = time.perf_counter() - t_wall
-        estimate = isam.calculateEstimate()
+        estimate = st.isam.calculateEstimate()
         isam_poses = _poses(estimate, X, t_nodes.size)
-        landmarks = {lm: np.asarray(estimate.atPoint2(L(lm)), dtype=float) for lm in sorted(initialised)}
         cov = {}
-        for lm in sorted(initialised):
+        for lm in sorted(st.initialised):
             try:
-                cov[lm] = np.asarray(isam.marginalCovariance(L(lm)), dtype=float)
+                cov[lm] = np.asarray(st.isam.marginalCovariance(L(lm)), dtype=float)
             except RuntimeError:  # pragma: no cover - an ill-conditioned landmark
                 cov[lm] = np.full((2, 2), np.nan)
         batch_s = 0.0
-        poses = isam_poses
+        result = estimate
         if self.batch_refine:
             tb = time.perf_counter()
-            lm_params = gtsam.LevenbergMarquardtParams()
-            lm_params.setMaxIterations(50)
-            result = gtsam.LevenbergMarquardtOptimizer(full, estimate, lm_params).optimize()
-            poses = _poses(result, X, t_nodes.size)
-            landmarks = {lm: np.asarray(result.atPoint2(L(lm)), dtype=float) for lm in sorted(initialised)}
+            result = st.batch(estimate)
             batch_s = time.perf_counter() - tb
+        poses = _poses(result, X, t_nodes.size)
+        landmarks = {lm: np.asarray(result.atPoint2(L(lm)), dtype=float) for lm in sorted(st.initialised)}
+        cov = {lm: c for lm, c in cov.items() if lm in st.initialised}
         n_bearings = int(order.size)
         return GtsamBearingResult(
             trajectory=Trajectory(t_nodes, poses),
@@ -318,27 +311,27 @@ class GtsamBearingSlam:
             landmark_cov=cov,
             n_nodes=int(t_nodes.size),
             n_bearings=n_bearings,
-            n_bearings_used=n_used,
-            n_bearings_buffered_dropped=n_dropped,
-            n_bearings_never_used=n_bearings - n_used - n_dropped,
-            n_landmarks=len(initialised),
+            n_bearings_used=st.n_used,
+            n_bearings_buffered_dropped=st.n_dropped,
+            n_bearings_never_used=n_bearings - st.n_used - st.n_dropped,
+            n_landmarks=len(st.initialised),
             runtime_s=time.perf_counter() - t_wall,
             isam_s=isam_s,
             batch_s=batch_s,
             config={k: getattr(self, k) for k in self.__dataclass_fields__ if k != "prior_sigmas"},
+            refused=dict(st.refused),
+            n_bearings_refused=st.n_refused,
         )
 
-    def _try_init(self, gtsam, isam, lm, buffers, initialised, values, add, noise, X, L) -> int:
-        """Initialise landmark ``lm`` from its buffered bearings if the rays intersect well.
-
-        Returns the number of bearing factors added (0 if not initialised yet).
-        """
-        buf = buffers[lm]
+    def _try_init(self, st: _RunState, lm: int) -> None:
+        """Initialise landmark ``lm`` from its buffered bearings once they constrain it (module notes)."""
+        buf = st.buffers[lm]
         if len(buf) < self.init_min_sightings:
-            return 0
+            return
         keys = [k for k, _ in buf]
-        poses = np.array([_pose_array(isam.calculateEstimatePose2(X(k))) for k in keys])
-        x, parallax, rms, depths = triangulate_bearings(poses, [z for _, z in buf])
+        poses = np.array([_pose_array(st.isam.calculateEstimatePose2(st.X(k))) for k in keys])
+        z = np.array([b for _, b in buf])
+        x, parallax, rms, depths = triangulate_bearings(poses, z)
         ok = (
             np.all(np.isfinite(x))
             and parallax >= np.radians(self.init_min_parallax_deg)
@@ -346,15 +339,161 @@ class GtsamBearingSlam:
             and np.all(depths >= self.init_min_depth_m)
             and np.all(depths <= self.init_max_range_m)
             and np.max(np.ptp(poses[:, :2], axis=0)) >= self.init_min_baseline_m
+            and ray_relative_sigma(poses, z, depths, self.sigma_bearing_rad, self.init_min_depth_m)
+            <= self.init_max_relative_sigma
         )
         if not ok:
-            return 0
-        values.insert(L(lm), np.asarray(x, dtype=float))
-        for k, z in buf:
-            add(gtsam.BearingFactor2D(X(k), L(lm), gtsam.Rot2(z), noise))
-        initialised.add(lm)
-        del buffers[lm]
-        return len(buf)
+            return
+        st.insert(st.L(lm), np.asarray(x, dtype=float))
+        for k, b in buf:
+            st.add(self._bearing(st, k, lm, b), lm)
+        st.initialised.add(lm)
+        st.n_used += len(buf)
+        del st.buffers[lm]
+
+    @staticmethod
+    def _bearing(st: _RunState, k: int, lm: int, z: float) -> object:
+        return st.gtsam.BearingFactor2D(st.X(k), st.L(lm), st.gtsam.Rot2(z), st.bearing_noise)
+
+
+def ray_relative_sigma(
+    poses: ArrayLike, bearings_rad: ArrayLike, depths_m: ArrayLike, sigma_rad: float, min_depth_m: float
+) -> float:
+    """Largest standard deviation of a ray intersection over its median depth (how well rays fix a point).
+
+    Each ray constrains the point across itself with information ``P_j / (sigma d_j)^2``
+    (``P_j = I - u_j u_j^T``, ``d_j`` the depth along it, at least ``min_depth_m``):
+    ``cov = (sum_j P_j / (sigma d_j)^2)^-1``. Infinite when the rays are parallel (seen from one place).
+    """
+    p = np.asarray(poses, dtype=float).reshape(-1, 3)
+    ang = p[:, 2] + np.asarray(bearings_rad, dtype=float).reshape(-1)
+    u = np.column_stack([np.cos(ang), np.sin(ang)])
+    d = np.maximum(np.abs(np.asarray(depths_m, dtype=float)), min_depth_m)
+    P = np.eye(2)[None] - u[:, :, None] * u[:, None, :]
+    info = np.einsum("mij,m->ij", P, 1.0 / (sigma_rad * d) ** 2)
+    eig = np.linalg.eigvalsh(info)
+    if not eig[0] > 1e-12 * max(eig[-1], 1e-300):
+        return math.inf
+    return float(np.sqrt(1.0 / eig[0]) / np.median(d))
+
+
+_INDETERMINATE = re.compile(r"near variable\s+(\d+)")
+
+
+class _RunState:
+    """The growing graph of one :meth:`GtsamBearingSlam.run`: iSAM2, every factor added (with the landmark
+    it involves), every initial value, and what GTSAM refused."""
+
+    def __init__(self, gtsam, slam: GtsamBearingSlam, L, X, start: NDArray[np.float64], n_nodes: int) -> None:
+        self.gtsam, self.slam, self.L, self.X = gtsam, slam, L, X
+        self.bearing_noise = gtsam.noiseModel.Robust.Create(
+            gtsam.noiseModel.mEstimator.Huber.Create(slam.huber_k),
+            gtsam.noiseModel.Isotropic.Sigma(1, slam.sigma_bearing_rad),
+        )
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(slam.relinearize_threshold)
+        self.params = params
+        self.isam = gtsam.ISAM2(params)
+        self.factors: list[tuple[object, int | None]] = []  # every factor and its landmark (None: poses)
+        self.new_factors: list[object] = []
+        self.values = gtsam.Values()  # every initial value (replaced by estimates on a rebuild)
+        self.new_values = gtsam.Values()
+        self.buffers: dict[int, list[tuple[int, float]]] = {}
+        self.initialised: set[int] = set()
+        self.refused: dict[int, str] = {}
+        self.n_used = self.n_dropped = self.n_refused = 0
+        prior = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(slam.prior_sigmas, dtype=float))
+        self.add(gtsam.PriorFactorPose2(X(0), gtsam.Pose2(*start), prior), None)
+        self.insert(X(0), gtsam.Pose2(*start))
+        self.current = start.copy()
+
+    def add(self, factor: object, landmark: int | None) -> None:
+        self.factors.append((factor, landmark))
+        self.new_factors.append(factor)
+
+    def insert(self, key: int, value: object) -> None:
+        self.values.insert(key, value)
+        self.new_values.insert(key, value)
+
+    def update(self) -> None:
+        """Give iSAM2 the new factors and values; a landmark it refuses is taken out (class notes)."""
+        graph = self.gtsam.NonlinearFactorGraph()
+        for f in self.new_factors:
+            graph.add(f)
+        try:
+            self.isam.update(graph, self.new_values)
+        except RuntimeError as exc:
+            self._refuse(exc)
+            self._rebuild()
+        self.new_factors = []
+        self.new_values = self.gtsam.Values()
+
+    def batch(self, initial: object) -> object:
+        """Levenberg-Marquardt over the whole graph from ``initial``; a refused landmark is taken out, and
+        the solve retried."""
+        gtsam = self.gtsam
+        lm_params = gtsam.LevenbergMarquardtParams()
+        lm_params.setMaxIterations(50)
+        while True:
+            graph = gtsam.NonlinearFactorGraph()
+            for f, lm in self.factors:
+                if lm is None or lm in self.initialised:
+                    graph.add(f)
+            values = gtsam.Values()
+            for key in initial.keys():
+                if not self._refused_key(key):
+                    values.insert(key, initial.atPose2(key) if self._is_pose(key) else initial.atPoint2(key))
+            try:
+                return gtsam.LevenbergMarquardtOptimizer(graph, values, lm_params).optimize()
+            except RuntimeError as exc:
+                self._refuse(exc)
+
+    # -- internals
+    def _is_pose(self, key: int) -> bool:
+        return chr(self.gtsam.Symbol(key).chr()) == "x"
+
+    def _refused_key(self, key: int) -> bool:
+        sym = self.gtsam.Symbol(key)
+        return chr(sym.chr()) == "l" and int(sym.index()) in self.refused
+
+    def _refuse(self, exc: RuntimeError) -> None:
+        """Mark the landmark GTSAM names in ``exc`` as refused; re-raise what is not such a refusal."""
+        match = _INDETERMINATE.search(str(exc))
+        if match is None:
+            raise exc
+        sym = self.gtsam.Symbol(int(match.group(1)))
+        lm = int(sym.index())
+        if chr(sym.chr()) != "l" or lm not in self.initialised:
+            raise exc  # a pose: the odometry chain itself is broken, nothing to take out
+        self.initialised.discard(lm)
+        self.refused[lm] = "IndeterminateSystemException: the bearings do not determine the landmark"
+        self.n_used -= sum(1 for _, f_lm in self.factors if f_lm == lm)
+        self.n_refused += sum(1 for _, f_lm in self.factors if f_lm == lm)
+
+    def _rebuild(self) -> None:
+        """A fresh iSAM2 over every factor not involving a refused landmark, from the last estimate where
+        there is one (the initial values elsewhere)."""
+        gtsam = self.gtsam
+        graph = gtsam.NonlinearFactorGraph()
+        for f, lm in self.factors:
+            if lm is None or lm in self.initialised:
+                graph.add(f)
+        try:
+            last = self.isam.calculateEstimate()
+        except RuntimeError:
+            last = gtsam.Values()
+        values = gtsam.Values()
+        for key in self.values.keys():
+            if self._refused_key(key):
+                continue
+            src = last if last.exists(key) else self.values
+            values.insert(key, src.atPose2(key) if self._is_pose(key) else src.atPoint2(key))
+        self.isam = gtsam.ISAM2(self.params)
+        try:
+            self.isam.update(graph, values)
+        except RuntimeError as exc:  # another landmark: take it out too
+            self._refuse(exc)
+            self._rebuild()
 
 
 def _pose_array(p: object) -> NDArray[np.float64]:

@@ -436,6 +436,12 @@ class InverseDepthInitializer:
         (typically started from a false recognition, then made confident by it) and is removed from
         the filter (marginalised out); its next bearing starts it afresh. The particle modes do the
         same to a pending cloud (``ParticleInitializer.restart_after``). ``None``: never.
+        Only if a bearing to *another* landmark passed the gate since the first of those failures: when
+        nothing agrees with the robot, the robot is what is wrong (its odometry slipped beyond its
+        noise model), and re-seeding would re-anchor a good landmark at the wrong heading, rotating
+        the map for good (issue 12: MRCLAM, a robot turning on the spot with the only two landmarks in
+        view; both were re-seeded 45 degrees off). The landmark is then kept and its bearings stay
+        gated until the robot's covariance has grown to accept them again.
     """
 
     rho_init: float = 0.25
@@ -445,6 +451,8 @@ class InverseDepthInitializer:
     reseed_after: int | None = 5
     _registered: set[int] = field(default_factory=set, init=False, repr=False)
     _gated_in_a_row: dict[int, int] = field(default_factory=dict, init=False, repr=False)
+    _accepted_at_first_gate: dict[int, int] = field(default_factory=dict, init=False, repr=False)
+    _n_accepted: int = field(default=0, init=False, repr=False)
 
     def __post_init__(self) -> None:
         check_positive("rho_init", self.rho_init)
@@ -461,15 +469,18 @@ class InverseDepthInitializer:
         return "inverse-depth"
 
     def gated(self, ekf: EKF, landmark_id: int) -> bool:
-        """Count a gated bearing; after ``reseed_after`` in a row, remove the landmark (see above)."""
+        """Count a gated bearing; after ``reseed_after`` in a row, during which another landmark's bearing
+        was accepted, remove the landmark (see ``reseed_after``)."""
         if self.reseed_after is None:
             return False
         count = self._gated_in_a_row.get(landmark_id, 0) + 1
-        if count < self.reseed_after:
-            self._gated_in_a_row[landmark_id] = count
+        self._gated_in_a_row[landmark_id] = count
+        first = self._accepted_at_first_gate.setdefault(landmark_id, self._n_accepted)
+        if count < self.reseed_after or self._n_accepted == first:
             return False
         ekf.remove_landmark(landmark_id)
         self._gated_in_a_row.pop(landmark_id, None)
+        self._accepted_at_first_gate.pop(landmark_id, None)
         self._registered.discard(landmark_id)
         return True
 
@@ -499,7 +510,9 @@ class InverseDepthInitializer:
     def maintain(self, ekf: EKF, landmark_id: int) -> None:
         """Register a landmark whose point is known to ``register_std_m``; convert a 4-D landmark to a
         2-D point when its depth is known well enough (exact covariance)."""
+        self._n_accepted += 1
         self._gated_in_a_row.pop(landmark_id, None)
+        self._accepted_at_first_gate.pop(landmark_id, None)
         if self.register_std_m is not None and landmark_id not in self._registered:
             _, cov = landmark_point(ekf, landmark_id)
             a, b, c = float(cov[0, 0]), 0.5 * float(cov[0, 1] + cov[1, 0]), float(cov[1, 1])

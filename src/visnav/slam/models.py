@@ -132,10 +132,15 @@ class RateOdometryModel:
 
         var(ds)     = k_ds^2 |ds|  + k_dt_v^2 dt
         var(dtheta) = k_dth^2 |dtheta| + k_dth_ds^2 |ds| + k_dt_w^2 dt
+                      + k_dth_spot^2 max(|dtheta| - |ds| / spot_radius_m, 0)
 
     (random walks in distance travelled, angle turned and time), which is the same for any rate and
     is zero for a robot standing still except for the small time terms. ``Q`` on ``(v, omega)`` is
-    that divided by ``dt^2``.
+    that divided by ``dt^2``. The last term is the angle turned *on the spot* (the part of the turn
+    beyond a turning radius of ``spot_radius_m``): a robot turning in place slips far more per radian
+    than one turning while it drives (MRCLAM's commanded velocities, measured on Dataset 6 robots 1-2:
+    heading error 0.30 rad per square-root radian over 1-s windows of turning on the spot, 0.13 while
+    driving), and a noise model without it cannot explain the heading a spin loses.
 
     Parameters
     ----------
@@ -143,6 +148,9 @@ class RateOdometryModel:
     k_dth : float, default=0.1, rad^(1/2): heading noise per square-root radian turned.
     k_dth_ds : float, default=0.1, rad / m^(1/2): heading noise per square-root metre (slip, bumps).
     k_dt_v : float, default=0.01, m / s^(1/2); k_dt_w : float, default=0.02, rad / s^(1/2).
+    k_dth_spot : float, default=0.0, rad^(1/2): extra heading noise per square-root radian turned on
+        the spot.
+    spot_radius_m : float, default=0.1: turning radius below which a turn counts as on the spot.
 
     The defaults are deliberately generous (a robot whose commanded or encoder odometry slips by
     several per cent, lags its commands, or runs over carpet); the same values serve the simulated
@@ -154,13 +162,27 @@ class RateOdometryModel:
     k_dth_ds: float = 0.1
     k_dt_v: float = 0.01
     k_dt_w: float = 0.02
+    k_dth_spot: float = 0.0
+    spot_radius_m: float = 0.1
     control_dim: int = 2
 
     def __post_init__(self) -> None:
-        for name in ("k_ds", "k_dth", "k_dth_ds"):
+        for name in ("k_ds", "k_dth", "k_dth_ds", "k_dth_spot"):
             check_non_negative(name, getattr(self, name))
         check_positive("k_dt_v", self.k_dt_v)
         check_positive("k_dt_w", self.k_dt_w)
+        check_positive("spot_radius_m", self.spot_radius_m)
+
+    def increment_variances(
+        self, ds_m: FloatArray, dtheta_rad: FloatArray, dt_s: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """``(var(ds), var(dtheta))`` of odometry increments (any shape, the class docstring's formula)."""
+        ds, dth = np.abs(ds_m), np.abs(dtheta_rad)
+        var_ds = self.k_ds**2 * ds + self.k_dt_v**2 * dt_s
+        spot = np.maximum(dth - ds / self.spot_radius_m, 0.0)
+        var_dth = self.k_dth**2 * dth + self.k_dth_ds**2 * ds + self.k_dt_w**2 * dt_s
+        var_dth = var_dth + self.k_dth_spot**2 * spot
+        return var_ds, var_dth
 
     def predict(self, robot: FloatArray, u: FloatArray, dt_s: float) -> FloatArray:
         return _UNICYCLE.predict(robot, u, dt_s)
@@ -171,10 +193,10 @@ class RateOdometryModel:
     def control_cov(self, u: FloatArray, dt_s: float) -> FloatArray:
         if not dt_s > 0:
             raise ConfigError(f"dt_s ({dt_s!r}) must be > 0 for a rate-based noise model")
-        ds, dth = abs(float(u[0])) * dt_s, abs(float(u[1])) * dt_s
-        var_ds = self.k_ds**2 * ds + self.k_dt_v**2 * dt_s
-        var_dth = self.k_dth**2 * dth + self.k_dth_ds**2 * ds + self.k_dt_w**2 * dt_s
-        return np.diag([var_ds, var_dth]) / dt_s**2
+        var_ds, var_dth = self.increment_variances(
+            np.array(float(u[0]) * dt_s), np.array(float(u[1]) * dt_s), np.array(dt_s)
+        )
+        return np.diag([float(var_ds), float(var_dth)]) / dt_s**2
 
 
 _UNICYCLE = UnicycleModel()

@@ -2,8 +2,9 @@
 
 Where the EKF of the URAI 2006 paper (:class:`visnav.slam.BearingOnlySlam`) linearises each bearing
 once, at the estimate of the moment, and then forgets the poses it came from, this estimator keeps
-every keyframe pose and re-linearises all factors at every solve (a factor graph in the sense of
-Dellaert and Kaess, "Factor graphs for robot perception", 2017), with NumPy and ``scipy.sparse`` only.
+the keyframe poses of a sliding window (or of the whole run) and re-linearises their factors at every
+solve (a factor graph in the sense of Dellaert and Kaess, "Factor graphs for robot perception", 2017),
+with NumPy and ``scipy.sparse`` only.
 
 The problem
 -----------
@@ -12,6 +13,7 @@ time stamp) and landmark points ``l_j = [x, y]``. Minimise::
 
     |W_0 (X_0 - x_start)|^2 + sum_k |W_k (relative(X_k, X_k+1) - z_k)|^2
         + sum_i 2 rho((h(X_k(i), l_j(i)) - z_i) / sigma)
+        + sum_j ((1 / |l_j - p_a(j)| - rho_init) / sigma_rho)^2
 
 * the start prior (``start_cov``) fixes the gauge (the map frame), as the EKF's known start does;
 * odometry between-factors (:func:`visnav.slam.factors.odometry_between_factors`): the odometry
@@ -19,32 +21,59 @@ time stamp) and landmark points ``l_j = [x, y]``. Minimise::
   EKF predicts (Eq. 5-6);
 * bearing factors (:func:`visnav.slam.factors.bearing_error`): the paper's ``h`` (Eq. 8-10), its
   Jacobians (Eq. 15-17) and noise ``sigma`` (the ``R`` of Eq. 14), with a robust loss ``rho`` (Huber or
-  Cauchy, threshold ``loss_scale`` sigmas) so a wrong identity cannot pull the map.
+  Cauchy, threshold ``loss_scale`` sigmas) so a wrong identity cannot pull the map;
+* one inverse-depth prior per landmark (:func:`visnav.slam.factors.inverse_depth_prior_error`): the
+  inverse of its distance from ``p_a``, the keyframe it was first seen from, is
+  ``N(rho_init, sigma_rho^2)``, the prior of the EKF's undelayed inverse-depth landmarks (Civera,
+  Davison and Montiel, IEEE T-RO 2008).
 
-Inference: Levenberg-Marquardt on the normal equations ``(J^T J + lambda diag) dx = -J^T r``, the robust
-loss by iteratively re-weighted least squares (the weights of the bearing rows recomputed at every
-linearisation), the sparse Jacobian assembled from COO index arrays for all factors at once, the
-system solved by sparse LU (``scipy.sparse.linalg.splu``, fill-reducing column ordering).
+Landmarks enter undelayed
+-------------------------
+A landmark joins the graph as soon as ``init_consensus`` (3) of its bearings agree with one point or
+one direction (a guard against a wrong identity placing it), on the first ray at the depth
+``1 / rho_init``, with those bearings. No baseline is needed. Its bearings constrain the poses from then
+on, even while its depth is unknown: two bearings to one landmark from one place fix the heading change
+between them, whatever the depth. A delayed initialisation (waiting until the rays intersect with
+enough baseline) throws that away: on a robot that turns on the spot next to the start while its
+odometry slips, the only landmarks in view have no baseline, so the heading drift goes uncorrected, the
+rest of the map is built rotated, and when those landmarks are seen again minutes later the early
+bearings disagree with everything else and are trimmed or down-weighted (MRCLAM, issue 12). The depth
+prior is what keeps such a landmark determined; once bearings with parallax arrive it is outweighed.
 
-Online operation
-----------------
+Online operation: fixed lag with marginalisation
+------------------------------------------------
 The data are processed in time order. Every ``solve_every_s`` seconds of data the new keyframes are
 appended (initialised by composing the odometry onto the last estimate), the new bearings join as
-factors, landmarks whose buffered rays intersect well are initialised (least-squares ray
-intersection, :func:`visnav.slam.gtsam_reference.triangulate_bearings`, with the baseline, parallax,
-depth and residual tests described there) together with *all* their buffered bearings, and
-``online_iterations`` LM iterations re-solve the whole graph warm-started from the previous solution.
+factors (new landmarks as above), and ``online_iterations`` Levenberg-Marquardt iterations re-solve
+the window, warm-started from the previous solution. With ``window_s`` set, the keyframes older than
+``window_s`` before the newest are then marginalised out: the factors that touch them are linearised
+at the current estimate, ``H = J^T J`` over ``[old poses o, separator s]`` (``s``: the first kept pose
+and every landmark they involve) and the Schur complement ``H_ss - H_so H_oo^-1 H_os`` (with the
+gradient's ``g_s - H_so H_oo^-1 g_o``) becomes a Gaussian prior on ``s`` (a dense factor, linear about
+that estimate: the first-estimate Jacobian of fixed-lag smoothers). Landmarks stay in the state, so the
+cost of a re-solve depends on the window and the number of landmarks, not on the length of the run.
+The conditional of the marginalised poses, ``delta_o = -H_oo^-1 (g_o + H_os delta_s)``, is kept, and at
+the end the final estimate of the window is propagated back through these conditionals (as a
+square-root smoother's back-substitution, or iSAM2's Bayes tree, recovers the whole trajectory): every
+keyframe then has its smoothed estimate and marginal covariance, linearised where it left the window.
+``window_s=None`` keeps every keyframe and re-solves the whole graph (the batch solve, for comparison).
+
 The pose of each keyframe right after the first solve that contains it is the online estimate
 (``online_trajectory_``, delay at most ``solve_every_s``), the one before it the strictly causal
-estimate (``causal_trajectory_``: the last solution and the odometry since); at the end the graph is solved to
-convergence (the smoothed estimate, :class:`~visnav.slam.ekf_slam.SlamResult`).
+estimate (``causal_trajectory_``: the last solution and the odometry since); at the end the window is
+solved to convergence (the smoothed estimate, :class:`~visnav.slam.ekf_slam.SlamResult`).
 
-Covariances come from the Gauss-Newton information matrix ``H = J^T J`` at the solution, without
-inverting it: with poses ``P`` and landmarks ``L``, ``H = [[A, B], [B^T, C]]`` and ``A`` block
-tridiagonal (odometry couples consecutive poses only), the landmark marginals are
-``S^-1 = (C - B^T A^-1 B)^-1`` (a Schur complement of size 2 x landmarks, ``A^-1 B`` by sparse LU) and
-the pose marginals are the diagonal blocks of ``A^-1 + (A^-1 B) S^-1 (A^-1 B)^T``, ``A^-1``'s from the
-block-tridiagonal recursion (the Rauch-Tung-Striebel pattern).
+Inference and covariances
+-------------------------
+Levenberg-Marquardt on the normal equations ``(J^T J + lambda diag) dx = -J^T r``, the robust loss by
+iteratively re-weighted least squares, the sparse Jacobian assembled from COO index arrays for all
+factors at once. With poses ``P`` and landmarks ``L``, ``H = [[A, B], [B^T, C]]`` and ``A`` block
+tridiagonal (odometry couples consecutive poses only; the marginal prior adds to the first pose's
+block), the system is solved by the landmarks' Schur complement (:class:`ArrowSolver`); the landmark
+marginals are ``S^-1 = (C - B^T A^-1 B)^-1`` and the pose marginals the diagonal blocks of
+``A^-1 + (A^-1 B) S^-1 (A^-1 B)^T``, ``A^-1``'s from the block-tridiagonal recursion (the
+Rauch-Tung-Striebel pattern); those of marginalised poses come from the conditionals,
+``Sigma_o = H_oo^-1 + K Sigma_s K^T`` with ``K = -H_oo^-1 H_os``.
 """
 
 from __future__ import annotations
@@ -64,7 +93,13 @@ from visnav.estimation import MotionModel, integrate_odometry
 from visnav.geometry import compose, relative, wrap_angle
 from visnav.sensors import OdometryLog
 from visnav.slam.ekf_slam import LandmarkEstimate, SlamResult, SlamStats
-from visnav.slam.factors import BetweenFactors, bearing_error, between_error, odometry_between_factors
+from visnav.slam.factors import (
+    BetweenFactors,
+    between_error,
+    inverse_depth_bearing_error,
+    inverse_depth_points,
+    odometry_between_factors,
+)
 from visnav.slam.gtsam_reference import triangulate_bearings
 from visnav.slam.models import RateOdometryModel
 from visnav.trajectory import Trajectory
@@ -166,17 +201,68 @@ class ArrowSolver:
 
 
 @dataclass
-class _Graph:
-    """The factor graph under construction (active part of the preallocated node arrays)."""
+class _MarginalPrior:
+    """A dense Gaussian factor ``|J (x_s - x_lin) + r0|^2 / 2`` on ``s = [pose node, landmarks lm]``."""
 
-    poses: FloatArray  # (N, 3) all keyframes; the first n_active are in the graph
+    node: int
+    lm: IntArray  # landmark slots
+    x_lin: FloatArray  # (3 + 2 len(lm),)
+    J: FloatArray  # (r, 3 + 2 len(lm))
+    r0: FloatArray  # (r,)
+
+
+@dataclass
+class _Conditional:
+    """``x_o = x_lin_o + k0 + K (x_s - x_lin_s)`` for marginalised poses ``first..stop-1`` given
+    ``s = [pose stop, landmarks lm]``; ``cov_diag`` the 3 x 3 blocks of ``H_oo^-1``."""
+
+    first: int
+    stop: int
+    lm: IntArray
+    x_lin_o: FloatArray  # (m, 3)
+    x_lin_s: FloatArray  # (3 + 2 len(lm),)
+    K: FloatArray  # (3m, 3 + 2 len(lm))
+    k0: FloatArray  # (3m,)
+    cov_diag: FloatArray  # (m, 3, 3)
+
+
+@dataclass
+class _Graph:
+    """The factor graph: every keyframe's current value, the window ``[n_first, n_active)`` and its
+    factors (bearing factors of window keyframes, the marginal prior), the landmarks."""
+
+    poses: FloatArray  # (N, 3) every keyframe; marginalised ones frozen where they left the window
+    n_first: int
     n_active: int
-    landmarks: FloatArray  # (L, 2)
+    landmarks: FloatArray  # (L, 2) [phi_rad, rho_per_m] about lm_centre
     landmark_ids: list[int]
-    f_pose: IntArray  # (M,) bearing factor -> node
-    f_lm: IntArray  # (M,) bearing factor -> landmark slot
+    lm_centre: FloatArray  # (L, 2) where each landmark was first seen from (a constant), metres
+    f_pose: IntArray  # (M,) window bearing factor -> node
+    f_lm: IntArray  # (M,) -> landmark slot
     f_z: FloatArray  # (M,) bearing, rad
+    prior: _MarginalPrior | None = None
+    conditionals: list[_Conditional] = field(default_factory=list)
+    pending: dict[int, list[tuple[int, float]]] = field(default_factory=dict)  # new landmarks' bearings
+    n_dropped: int = 0  # their bearings dropped for want of agreement
     registered_t_s: dict[int, float] = field(default_factory=dict)
+    all_pose: list[IntArray] = field(default_factory=list)  # every bearing factor ever, for the stats
+    all_lm: list[IntArray] = field(default_factory=list)
+    all_z: list[FloatArray] = field(default_factory=list)
+
+
+@dataclass
+class _Rows:
+    """Which factors a linearisation covers: global indices, and the variables' column map."""
+
+    offset: int  # first pose variable (node index)
+    n_pose: int  # pose variables offset..offset+n_pose-1
+    lm_col: IntArray  # (L,) column of each landmark slot, -1 if not a variable
+    n_cols: int
+    start: bool
+    prior: bool
+    between: IntArray  # factor k joins nodes k and k + 1
+    bearing: IntArray  # indices into the window bearing arrays
+    depth: IntArray  # landmark slots whose depth prior is included
 
 
 class BearingOnlySmoother:
@@ -196,25 +282,32 @@ class BearingOnlySmoother:
         Its threshold, in bearing sigmas (1.345: 95 % efficiency on Gaussian data for Huber).
     solve_every_s : float, default=5.0
         Data time between online re-solves.
-    online_iterations : int, default=2
-        LM iterations per online re-solve.
+    online_iterations : int, default=10
+        Most LM iterations per online re-solve (it stops on convergence, as the final solve): the window
+        must have converged before its oldest keyframes are marginalised, since their information is
+        then fixed at that linearisation.
     max_iterations : int, default=30
         LM iterations of the final solve (stops earlier on convergence).
     tolerance : float, default=1e-6
         Convergence: relative cost decrease or largest step component.
-    init_max_relative_sigma : float, default=0.1
-        A landmark is initialised when the intersection of its buffered rays is well conditioned: the
-        largest standard deviation of the point (from the bearing sigma and the ray geometry) at most
-        this fraction of its median depth (0.1: the point is then known well enough for the bearing
-        to be near-linear in it, the level of Civera et al.'s linearity index). A head-on approach
-        (little parallax) waits; a close one with a short baseline does not have to.
-    init_min_sightings, init_min_parallax_deg, init_min_baseline_m, init_min_depth_m, init_max_range_m,
-    init_max_rms_m, init_max_buffer :
-        The other initialisation tests (as in :mod:`visnav.slam.gtsam_reference`): at least that many
-        rays, parallax at the point, baseline of the positions, depths in range, RMS ray distance.
+    window_s : float or None, default=180.0
+        Keyframes older than this before the newest are marginalised (fixed lag, bounded cost);
+        ``None`` keeps all of them (batch). A loop closed later than this after the error it corrects
+        is corrected only as far as the marginal prior, linear about where it was formed, allows.
+    rho_init, sigma_rho : float, default=0.25, 1.0
+        Inverse-depth prior of a landmark about the place of its first sighting, 1/m: a 4 m guess that
+        allows anything from 0.45 m to infinity within two sigmas (wider than the EKF's 0.25, which
+        must also keep its linearisation honest; a smoother re-linearises).
+    init_consensus : int, default=3
+        Bearings of a new landmark that must agree (one point or one direction, within
+        ``init_gate_sigmas`` sigmas) before it enters the graph: a guard against a wrong identity placing
+        it. No baseline is needed, so a landmark seen from one place enters after that many bearings.
     init_gate_sigmas : float, default=5.0
-        A buffered bearing further than this many sigmas from the intersection of the others is a wrong
-        reading: trimmed (worst first, at most a quarter of the rays), counted in ``n_rejected_init``.
+    register_relative_sigma : float, default=0.5
+        A landmark counts as mapped (``registered``) when the largest standard deviation of its marginal
+        is at most this fraction of its distance from the place of its first sighting: its bearings, not
+        the depth prior, then fix where it is (the prior alone gives ``sigma_rho / rho_init`` = 4). The
+        others (seen from one place, or head-on) still constrain the poses.
     floor_sigmas : tuple of 3 floats, default=(1e-3, 1e-3, 1e-3)
         Added in quadrature to every between-factor (m, m, rad).
 
@@ -225,11 +318,12 @@ class BearingOnlySmoother:
     causal_trajectory_ : Trajectory, strictly causal: each keyframe as known before that re-solve (the
         previous solution with the odometry composed on), what the robot knew at that time.
     node_trajectory_ : Trajectory, smoothed keyframe poses; node_covs_ (N, 3, 3) their marginals.
-    graph_ : the final factor graph (keyframe poses, landmark slots and ids, bearing factor arrays).
+    graph_ : the final factor graph (keyframe poses, window, landmark slots and ids, bearing factors).
     between_ : BetweenFactors, the odometry factors.
-    n_nodes_, n_solves_, n_iterations_ : int
-    solve_s_ : list of float, wall time of each online re-solve.
-    final_solve_s_, covariance_s_ : float
+    n_nodes_, n_solves_, n_iterations_, n_marginalised_ : int
+    solve_s_ : list of float, wall time of each online step (append, re-solve, marginalise).
+    chunk_t_s_ : ndarray, data time at the end of each online step; chunk_keyframes_ : keyframes it added.
+    final_solve_s_, covariance_s_, backsubstitution_s_ : float
     """
 
     def __init__(
@@ -241,17 +335,14 @@ class BearingOnlySmoother:
         loss: str = "huber",
         loss_scale: float = 1.345,
         solve_every_s: float = 5.0,
-        online_iterations: int = 2,
+        online_iterations: int = 10,
         max_iterations: int = 30,
         tolerance: float = 1e-6,
-        init_min_sightings: int = 3,
-        init_min_parallax_deg: float = 3.0,
-        init_max_relative_sigma: float = 0.1,
-        init_min_baseline_m: float = 0.3,
-        init_min_depth_m: float = 0.5,
-        init_max_range_m: float = 15.0,
-        init_max_rms_m: float = 0.3,
-        init_max_buffer: int = 200,
+        window_s: float | None = 180.0,
+        rho_init: float = 0.25,
+        sigma_rho: float = 1.0,
+        register_relative_sigma: float = 0.5,
+        init_consensus: int = 3,
         init_gate_sigmas: float = 5.0,
         floor_sigmas: tuple[float, float, float] = (1e-3, 1e-3, 1e-3),
     ) -> None:
@@ -264,36 +355,32 @@ class BearingOnlySmoother:
         self.online_iterations = online_iterations
         self.max_iterations = max_iterations
         self.tolerance = tolerance
-        self.init_min_sightings = init_min_sightings
-        self.init_min_parallax_deg = init_min_parallax_deg
-        self.init_max_relative_sigma = init_max_relative_sigma
-        self.init_min_baseline_m = init_min_baseline_m
-        self.init_min_depth_m = init_min_depth_m
-        self.init_max_range_m = init_max_range_m
-        self.init_max_rms_m = init_max_rms_m
-        self.init_max_buffer = init_max_buffer
+        self.window_s = window_s
+        self.rho_init = rho_init
+        self.sigma_rho = sigma_rho
+        self.register_relative_sigma = register_relative_sigma
+        self.init_consensus = init_consensus
         self.init_gate_sigmas = init_gate_sigmas
         self.floor_sigmas = floor_sigmas
         self._validate()
 
     def _validate(self) -> None:
         for name in (
-            "bearing_sigma_rad", "keyframe_dt_s", "loss_scale", "solve_every_s", "tolerance",
-            "init_min_parallax_deg", "init_max_relative_sigma", "init_min_baseline_m", "init_min_depth_m",
-            "init_max_range_m", "init_max_rms_m", "init_gate_sigmas",
+            "bearing_sigma_rad", "keyframe_dt_s", "loss_scale", "solve_every_s", "tolerance", "rho_init",
+            "sigma_rho", "register_relative_sigma", "init_gate_sigmas",
         ):
             check_positive(name, getattr(self, name))
+        if self.window_s is not None:
+            check_positive("window_s", self.window_s)
         if self.loss not in LOSSES:
             raise ConfigError(f"loss ({self.loss!r}) must be one of: {', '.join(LOSSES)}")
         for name in ("online_iterations", "max_iterations"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ConfigError(f"{name} ({value!r}) must be an integer >= 0")
-        if not 2 <= self.init_min_sightings <= self.init_max_buffer:
-            raise ConfigError(
-                f"init_min_sightings ({self.init_min_sightings}) must be >= 2 and <= init_max_buffer "
-                f"({self.init_max_buffer})"
-            )
+        c = self.init_consensus
+        if isinstance(c, bool) or not isinstance(c, int) or c < 1:
+            raise ConfigError(f"init_consensus ({c!r}) must be an integer >= 1")
         if len(self.floor_sigmas) != 3:
             raise ConfigError(f"floor_sigmas ({self.floor_sigmas!r}) must have 3 values")
         for value in self.floor_sigmas:
@@ -345,46 +432,51 @@ class BearingOnlySmoother:
         btw = odometry_between_factors(odometry, t_nodes, motion, floor_sigmas=self.floor_sigmas)
         node_of = np.searchsorted(t_nodes, t_obs)
         self.between_ = btw
+        self._t_nodes = t_nodes
 
         g = _Graph(
-            poses=np.zeros((t_nodes.size, 3)), n_active=1, landmarks=np.zeros((0, 2)), landmark_ids=[],
+            poses=np.zeros((t_nodes.size, 3)), n_first=0, n_active=1, landmarks=np.zeros((0, 2)),
+            landmark_ids=[], lm_centre=np.zeros((0, 2)),
             f_pose=np.zeros(0, np.int64), f_lm=np.zeros(0, np.int64), f_z=np.zeros(0),
         )
         g.poses[0] = start
         online = np.zeros_like(g.poses)
         online[0] = start
         causal = online.copy()
-        buffers: dict[int, list[tuple[int, float]]] = {}
         self.solve_s_: list[float] = []
+        chunk_t: list[float] = []
+        chunk_k: list[int] = []
         self.n_iterations_ = 0
-        n_dropped = 0
         ends = np.append(np.arange(t0 + self.solve_every_s, t_end, self.solve_every_s), t_end)
         obs_done = 0
         n_recorded = 1  # keyframes whose causal estimate is recorded
         self._lambda = 1e-4
-        self._n_trimmed = 0
         for t_chunk in ends:
             ts = time.perf_counter()
             n_new = int(np.searchsorted(t_nodes, t_chunk, side="right"))
             self._append_nodes(g, btw, n_new)
             causal[n_recorded:n_new] = g.poses[n_recorded:n_new]  # what the robot knows before the solve
             n_obs = int(np.searchsorted(t_obs, t_chunk, side="right"))
-            n_dropped += self._add_bearings(
-                g, buffers, node_of[obs_done:n_obs], ids[obs_done:n_obs], bearings[obs_done:n_obs]
-            )
-            touched = set(ids[obs_done:n_obs].tolist())
+            self._add_bearings(g, node_of[obs_done:n_obs], ids[obs_done:n_obs], bearings[obs_done:n_obs],
+                               float(t_chunk))
             obs_done = n_obs
-            self._initialise_landmarks(g, buffers, touched, float(t_chunk))
-            self._optimise(g, btw, self.online_iterations)
+            self._optimise(g, btw, self.online_iterations, converge=True)
             online[n_recorded : g.n_active] = g.poses[n_recorded : g.n_active]
+            chunk_k.append(g.n_active - n_recorded)
             n_recorded = g.n_active
+            if self.window_s is not None:
+                self._marginalise_old(g, btw)
             self.solve_s_.append(time.perf_counter() - ts)
+            chunk_t.append(float(t_chunk))
         tf = time.perf_counter()
         self._optimise(g, btw, self.max_iterations, converge=True)
         self.final_solve_s_ = time.perf_counter() - tf
         tc = time.perf_counter()
-        pose_cov, lm_cov, r_final = self._marginals(g, btw)
+        pose_cov, lm_cov = self._marginals(g, btw)
         self.covariance_s_ = time.perf_counter() - tc
+        tb = time.perf_counter()
+        pose_cov = self._back_substitute(g, pose_cov, lm_cov)
+        self.backsubstitution_s_ = time.perf_counter() - tb
 
         traj, covs = self._at_odometry_times(odometry, t_nodes, btw, g.poses, pose_cov)
         self.online_trajectory_, _ = self._at_odometry_times(odometry, t_nodes, btw, online, None)
@@ -394,33 +486,24 @@ class BearingOnlySmoother:
         self.graph_ = g
         self.n_nodes_ = int(t_nodes.size)
         self.n_solves_ = len(self.solve_s_)
-        outlier = np.abs(r_final) > 3.0
-        stats.n_rejected_gate = int(np.count_nonzero(outlier))
-        stats.n_updates = int(g.f_z.size - stats.n_rejected_gate)
-        stats.n_rejected_init = int(sum(len(b) for b in buffers.values()) + n_dropped + self._n_trimmed)
-        stats.n_registered = len(g.landmark_ids)
-        stats.update_us = [1e6 * s for s in self.solve_s_]
-        stats.nis = list(np.square(r_final[~outlier]))
-        counts = np.bincount(g.f_lm, minlength=len(g.landmark_ids))
-        landmarks = {
-            lid: LandmarkEstimate(
-                lid, g.landmarks[j].copy(), lm_cov[j], g.registered_t_s[lid], int(counts[j]), "point"
-            )
-            for j, lid in enumerate(g.landmark_ids)
-        }
-        self.n_pending_ = len(buffers)
+        self.n_marginalised_ = int(g.n_first)
+        self.chunk_t_s_ = np.asarray(chunk_t)
+        self.chunk_keyframes_ = np.asarray(chunk_k, dtype=np.int64)
+        self._fill_stats(stats, g)
+        landmarks = self._landmark_estimates(g, lm_cov)
+        self.n_pending_ = len(g.pending)
         return SlamResult(
             trajectory=traj,
             pose_covs=covs,
             landmarks=landmarks,
-            pending=self._pending(g, buffers),
+            pending={},
             stats=stats,
             init_mode="smoother",
             wall_time_s=time.perf_counter() - wall0,
             robot_extra=np.zeros((len(traj), 0)),
         )
 
-    # ------------------------------------------------------------------------------ input
+    # ------------------------------------------------------------------------------ input and output
     @staticmethod
     def _check_inputs(
         odometry: OdometryLog, obs_t_s: ArrayLike, obs_ids: ArrayLike, obs_bearing_rad: ArrayLike
@@ -443,259 +526,38 @@ class BearingOnlySmoother:
             raise ConfigError(f"odometry has {len(odometry)} samples; need at least 2")
         return t_obs, ids, bearings
 
-    # ------------------------------------------------------------------------------ graph growth
-    @staticmethod
-    def _append_nodes(g: _Graph, btw: BetweenFactors, n_new: int) -> None:
-        """New keyframes ``n_active..n_new-1``: the odometry composed onto the last estimate."""
-        a = g.n_active
-        if n_new <= a:
-            return
-        delta = relative(btw.dead_reckoning[a - 1], btw.dead_reckoning[a:n_new])
-        g.poses[a:n_new] = compose(g.poses[a - 1], delta)
-        g.n_active = n_new
+    def _fill_stats(self, stats: SlamStats, g: _Graph) -> None:
+        """Bearing counts from every factor ever added, residuals at the final estimate."""
+        f_pose, f_lm = (np.concatenate(a).astype(np.int64) if a else np.zeros(0, np.int64)
+                        for a in (g.all_pose, g.all_lm))
+        f_z = np.concatenate(g.all_z) if g.all_z else np.zeros(0)
+        err, _, _ = inverse_depth_bearing_error(g.poses[f_pose], g.lm_centre[f_lm], g.landmarks[f_lm], f_z)
+        r_final = err / self.bearing_sigma_rad
+        outlier = np.abs(r_final) > 3.0
+        stats.n_rejected_gate = int(np.count_nonzero(outlier))
+        stats.n_updates = int(f_z.size - stats.n_rejected_gate)
+        stats.n_registered = len(g.landmark_ids)
+        stats.n_rejected_init = int(g.n_dropped + sum(len(b) for b in g.pending.values()))
+        stats.update_us = [1e6 * s for s in self.solve_s_]
+        stats.nis = list(np.square(r_final[~outlier]))
+        self._counts = np.bincount(f_lm, minlength=len(g.landmark_ids))
 
-    def _add_bearings(
-        self, g: _Graph, buffers: dict[int, list[tuple[int, float]]], nodes: IntArray, ids: IntArray,
-        z: FloatArray,
-    ) -> int:
-        """Bearings to mapped landmarks become factors; the others wait in their landmark's buffer."""
-        slot = {lid: j for j, lid in enumerate(g.landmark_ids)}
-        lm = np.array([slot.get(int(i), -1) for i in ids], dtype=np.int64)
-        known = lm >= 0
-        g.f_pose = np.concatenate([g.f_pose, nodes[known]])
-        g.f_lm = np.concatenate([g.f_lm, lm[known]])
-        g.f_z = np.concatenate([g.f_z, z[known]])
-        dropped = 0
-        for k, i, b in zip(nodes[~known].tolist(), ids[~known].tolist(), z[~known].tolist(), strict=True):
-            buf = buffers.setdefault(int(i), [])
-            buf.append((k, b))
-            if len(buf) > self.init_max_buffer:
-                buf.pop(0)
-                dropped += 1
-        return dropped
-
-    def _initialise_landmarks(
-        self, g: _Graph, buffers: dict[int, list[tuple[int, float]]], touched: set[int], t_s: float
-    ) -> None:
-        """Triangulate the buffered rays of the touched landmarks; a good intersection enters the graph
-        with all its buffered bearings that agree with it (the others are counted and dropped)."""
-        for lid in sorted(touched & set(buffers)):
-            buf = buffers[lid]
-            if len(buf) < self.init_min_sightings:
-                continue
-            nodes = np.array([k for k, _ in buf], dtype=np.int64)
-            z = np.array([b for _, b in buf])
-            keep, x = self._triangulate_trimmed(g.poses[nodes], z)
-            if keep is None:
-                continue
-            self._n_trimmed += int(np.count_nonzero(~keep))
-            nodes, z = nodes[keep], z[keep]
-            j = len(g.landmark_ids)
-            g.landmark_ids.append(lid)
-            g.landmarks = np.vstack([g.landmarks, x[None]])
-            g.f_pose = np.concatenate([g.f_pose, nodes])
-            g.f_lm = np.concatenate([g.f_lm, np.full(nodes.size, j, np.int64)])
-            g.f_z = np.concatenate([g.f_z, z])
-            g.registered_t_s[lid] = t_s
-            del buffers[lid]
-
-    def _triangulate_trimmed(
-        self, poses: FloatArray, z: FloatArray
-    ) -> tuple[NDArray[np.bool_] | None, FloatArray]:
-        """Ray intersection with the worst rays trimmed while a bearing residual exceeds
-        ``init_gate_sigmas`` (at most a quarter of the rays: wrong identities in the buffer); returns
-        ``(inlier mask, point)`` if the intersection passes every initialisation test, else ``(None, .)``."""
-        keep = np.ones(z.size, dtype=bool)
-        max_trim = z.size // 4
-        while True:
-            x, parallax, rms, depths = triangulate_bearings(poses[keep], z[keep])
-            if not np.all(np.isfinite(x)):
-                return None, x
-            r, _, _ = bearing_error(poses, np.broadcast_to(x, (z.size, 2)), z)
-            r = np.where(keep, np.abs(r) / self.bearing_sigma_rad, -1.0)
-            worst = int(np.argmax(r))
-            if r[worst] <= self.init_gate_sigmas:
-                break
-            if np.count_nonzero(~keep) >= max_trim or np.count_nonzero(keep) <= self.init_min_sightings:
-                return None, x
-            keep[worst] = False
-        p, zk = poses[keep], z[keep]
-        ok = (
-            parallax >= math.radians(self.init_min_parallax_deg)
-            and self._relative_sigma(p, zk, depths) <= self.init_max_relative_sigma
-            and rms <= self.init_max_rms_m
-            and bool(np.all(depths >= self.init_min_depth_m))
-            and bool(np.all(depths <= self.init_max_range_m))
-            and float(np.max(np.ptp(p[:, :2], axis=0))) >= self.init_min_baseline_m
-        )
-        return (keep if ok else None), x
-
-    def _pending(
-        self, g: _Graph, buffers: dict[int, list[tuple[int, float]]]
-    ) -> dict[int, tuple[FloatArray, FloatArray]]:
-        """Landmarks never initialised: the intersection of their buffered rays from the final poses and
-        its covariance from the ray geometry (see :meth:`_relative_sigma`), where the rays intersect."""
+    def _landmark_estimates(self, g: _Graph, lm_cov: FloatArray) -> dict[int, LandmarkEstimate]:
+        """The map as points (``c + u(phi) / rho``, covariance ``J Sigma J^T``), ``registered`` per
+        ``register_relative_sigma``; a landmark whose inverse depth is not positive (at infinity or
+        behind its centre: bearings that never intersect) is reported 1 km out, unregistered."""
+        rho = np.maximum(g.landmarks[:, 1], 1e-3)
+        points, J = inverse_depth_points(g.lm_centre, np.column_stack([g.landmarks[:, 0], rho]))
+        covs = np.einsum("lij,ljk,lmk->lim", J, lm_cov, J)
         out = {}
-        for lid, buf in sorted(buffers.items()):
-            if len(buf) < 2:
-                continue
-            poses = g.poses[np.array([k for k, _ in buf], dtype=np.int64)]
-            z = np.array([b for _, b in buf])
-            x, _, _, depths = triangulate_bearings(poses, z)
-            if not np.all(np.isfinite(x)):
-                continue
-            info = self._ray_information(poses, z, depths)
-            if np.linalg.eigvalsh(info)[0] > 0:
-                out[lid] = (x, np.asarray(np.linalg.inv(info), dtype=float))
+        for j, lid in enumerate(g.landmark_ids):
+            std = math.sqrt(max(float(np.linalg.eigvalsh(covs[j])[-1]), 0.0))
+            registered = bool(g.landmarks[j, 1] > 1e-3) and std <= self.register_relative_sigma / rho[j]
+            out[lid] = LandmarkEstimate(
+                lid, points[j], covs[j], g.registered_t_s[lid], int(self._counts[j]), "point", registered
+            )
         return out
 
-    def _ray_information(self, poses: FloatArray, z: FloatArray, depths: FloatArray) -> FloatArray:
-        """``sum_j P_j / (sigma d_j)^2`` (2, 2): the information of bearing rays about their intersection."""
-        ang = poses[:, 2] + z
-        u = np.column_stack([np.cos(ang), np.sin(ang)])
-        d = np.maximum(np.abs(depths), self.init_min_depth_m)
-        P = np.eye(2)[None] - u[:, :, None] * u[:, None, :]
-        return np.einsum("mij,m->ij", P, 1.0 / (self.bearing_sigma_rad * d) ** 2)
-
-    def _relative_sigma(self, poses: FloatArray, z: FloatArray, depths: FloatArray) -> float:
-        """Largest standard deviation of a ray intersection over its median depth.
-
-        Each ray constrains the point across itself with information ``P_j / (sigma d_j)^2``
-        (``P_j = I - u_j u_j^T``, ``d_j`` the depth along it): ``cov = (sum_j P_j / (sigma d_j)^2)^-1``.
-        """
-        eig = np.linalg.eigvalsh(self._ray_information(poses, z, depths))
-        if eig[0] <= 0:
-            return math.inf
-        d = np.maximum(np.abs(depths), self.init_min_depth_m)
-        return float(np.sqrt(1.0 / eig[0]) / np.median(d))
-
-    # ------------------------------------------------------------------------------ linearisation
-    def _linearise(
-        self, poses: FloatArray, lms: FloatArray, g: _Graph, btw: BetweenFactors
-    ) -> tuple[sp.csr_matrix, FloatArray, FloatArray]:
-        """Whitened, robust-weighted residuals ``r`` and sparse Jacobian ``J`` of the active graph; also
-        the bearing residuals in sigmas (before weighting). Rows: prior (3), between (3 each), bearings."""
-        n, n_lm = poses.shape[0], lms.shape[0]
-        e0 = poses[0] - self._prior
-        e0[2] = wrap_angle(e0[2])
-        r0 = self._w_prior @ e0
-        e, j_a, j_b = between_error(poses[:-1], poses[1:], btw.z[: n - 1])
-        W = btw.sqrt_info[: n - 1]
-        r_btw = np.einsum("kij,kj->ki", W, e).ravel()
-        jw_a = W @ j_a
-        jw_b = W @ j_b
-        eb, j_r, j_l = bearing_error(poses[g.f_pose], lms[g.f_lm], g.f_z)
-        r_z = eb / self.bearing_sigma_rad
-        w, _ = robust_weights(r_z, self.loss, self.loss_scale)
-        sw = np.sqrt(w) / self.bearing_sigma_rad
-        k = n - 1
-        m = g.f_z.size
-        # COO assembly: prior 3x3, between 3x6 per factor, bearing 1x5 per factor
-        rows_p, cols_p = np.repeat(np.arange(3), 3), np.tile(np.arange(3), 3)
-        base = 3 + 3 * np.arange(k)
-        rows_b = np.repeat(base[:, None] + np.arange(3)[None], 6, axis=1)  # (k, 18): row i repeated 6 x
-        col_a = 3 * np.arange(k)
-        cols_b = np.concatenate(
-            [col_a[:, None] + np.arange(3)[None], col_a[:, None] + 3 + np.arange(3)[None]], axis=1
-        )  # (k, 6)
-        cols_b = np.tile(cols_b, 3)  # (k, 18) matching rows_b's order
-        vals_b = np.concatenate([jw_a, jw_b], axis=2).reshape(k, 18)
-        rz = 3 + 3 * k + np.arange(m)
-        rows_z = np.repeat(rz, 5)
-        cols_z = np.column_stack(
-            [3 * g.f_pose[:, None] + np.arange(3)[None], 3 * n + 2 * g.f_lm[:, None] + np.arange(2)[None]]
-        ).ravel()
-        vals_z = (np.column_stack([j_r, j_l]) * sw[:, None]).ravel()
-        rows = np.concatenate([rows_p, rows_b.ravel(), rows_z])
-        cols = np.concatenate([cols_p, cols_b.ravel(), cols_z])
-        vals = np.concatenate([self._w_prior.ravel(), vals_b.ravel(), vals_z])
-        J = sp.csr_matrix((vals, (rows, cols)), shape=(3 + 3 * k + m, 3 * n + 2 * n_lm))
-        r = np.concatenate([r0, r_btw, np.sqrt(w) * r_z])
-        return J, r, r_z
-
-    def _cost(self, poses: FloatArray, lms: FloatArray, g: _Graph, btw: BetweenFactors) -> float:
-        n = poses.shape[0]
-        e0 = poses[0] - self._prior
-        e0[2] = wrap_angle(e0[2])
-        r0 = self._w_prior @ e0
-        e, _, _ = between_error(poses[:-1], poses[1:], btw.z[: n - 1])
-        r_btw = np.einsum("kij,kj->ki", btw.sqrt_info[: n - 1], e)
-        eb, _, _ = bearing_error(poses[g.f_pose], lms[g.f_lm], g.f_z)
-        _, rho = robust_weights(eb / self.bearing_sigma_rad, self.loss, self.loss_scale)
-        return float(0.5 * r0 @ r0 + 0.5 * np.sum(r_btw * r_btw) + np.sum(rho))
-
-    # ------------------------------------------------------------------------------ inference
-    def _optimise(self, g: _Graph, btw: BetweenFactors, iterations: int, *, converge: bool = False) -> None:
-        """Levenberg-Marquardt (IRLS for the robust loss) on the active graph, in place."""
-        n = g.n_active
-        poses, lms = g.poses[:n].copy(), g.landmarks.copy()
-        lam = self._lambda
-        cost = self._cost(poses, lms, g, btw)
-        for _ in range(iterations):
-            J, r, _ = self._linearise(poses, lms, g, btw)
-            H = (J.T @ J).tocsr()
-            grad = J.T @ r
-            d = H.diagonal()
-            improved = False
-            for _try in range(8):
-                try:
-                    lu = ArrowSolver(H + sp.diags(lam * np.maximum(d, 1e-9)), 3 * n)
-                except np.linalg.LinAlgError:  # not positive definite: damp harder
-                    lam *= 10.0
-                    continue
-                dx = -lu.solve(grad)
-                new_poses = poses + dx[: 3 * n].reshape(n, 3)
-                new_poses[:, 2] = wrap_angle(new_poses[:, 2])
-                new_lms = lms + dx[3 * n :].reshape(-1, 2)
-                new_cost = self._cost(new_poses, new_lms, g, btw)
-                if np.isfinite(new_cost) and new_cost <= cost:
-                    improved = True
-                    break
-                lam *= 10.0
-            self.n_iterations_ += 1
-            if not improved:
-                break
-            step = float(np.max(np.abs(dx))) if dx.size else 0.0
-            rel = (cost - new_cost) / max(cost, 1e-300)
-            poses, lms, cost = new_poses, new_lms, new_cost
-            lam = max(lam / 10.0, 1e-9)
-            if converge and (rel < self.tolerance or step < self.tolerance):
-                break
-        self._lambda = lam
-        g.poses[:n], g.landmarks = poses, lms
-
-    # ------------------------------------------------------------------------------ covariances
-    def _marginals(self, g: _Graph, btw: BetweenFactors) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Pose (N, 3, 3) and landmark (L, 2, 2) marginal covariances from ``H = J^T J`` (module notes);
-        also the final bearing residuals in sigmas."""
-        n, n_lm = g.n_active, len(g.landmark_ids)
-        J, _, r_z = self._linearise(g.poses[:n], g.landmarks, g, btw)
-        H = (J.T @ J).tocsr()
-        npv = 3 * n
-        A = H[:npv, :npv]
-        idx = np.arange(n)
-        r3 = 3 * idx[:, None, None] + np.arange(3)[None, :, None]
-        c3 = 3 * idx[:, None, None] + np.arange(3)[None, None, :]
-        rr, cc = np.broadcast_arrays(r3, c3)
-        diag = np.asarray(A[rr.ravel(), cc.ravel()]).reshape(n, 3, 3)
-        if n > 1:
-            ru, cu = np.broadcast_arrays(r3[:-1], c3[:-1] + 3)
-            upper = np.asarray(A[ru.ravel(), cu.ravel()]).reshape(n - 1, 3, 3)
-        else:
-            upper = np.zeros((0, 3, 3))
-        pose_cov = block_tridiagonal_inverse_blocks(diag, upper)
-        lm_cov = np.zeros((n_lm, 2, 2))
-        if n_lm:
-            arrow = ArrowSolver(H, npv)
-            AinvB = arrow.A_inv_B
-            S_inv = np.linalg.inv(arrow.S)
-            S_inv = 0.5 * (S_inv + S_inv.T)
-            lm_cov = np.array([S_inv[2 * j : 2 * j + 2, 2 * j : 2 * j + 2] for j in range(n_lm)])
-            Wp = AinvB.reshape(n, 3, 2 * n_lm)
-            pose_cov = pose_cov + np.einsum("nia,ab,njb->nij", Wp, S_inv, Wp)
-        return pose_cov, lm_cov, r_z
-
-    # ------------------------------------------------------------------------------ output
     @staticmethod
     def _at_odometry_times(
         odometry: OdometryLog, t_nodes: FloatArray, btw: BetweenFactors, node_poses: FloatArray,
@@ -731,3 +593,333 @@ class BearingOnlySmoother:
 
         names = inspect.signature(type(self).__init__).parameters
         return {name: getattr(self, name) for name in names if name != "self"}
+
+    # ------------------------------------------------------------------------------ graph growth
+    @staticmethod
+    def _append_nodes(g: _Graph, btw: BetweenFactors, n_new: int) -> None:
+        """New keyframes ``n_active..n_new-1``: the odometry composed onto the last estimate."""
+        a = g.n_active
+        if n_new <= a:
+            return
+        delta = relative(btw.dead_reckoning[a - 1], btw.dead_reckoning[a:n_new])
+        g.poses[a:n_new] = compose(g.poses[a - 1], delta)
+        g.n_active = n_new
+
+    def _add_bearings(self, g: _Graph, nodes: IntArray, ids: IntArray, z: FloatArray, t_s: float) -> None:
+        """Bearings to landmarks of the graph become factors. A new landmark waits for ``init_consensus``
+        bearings that agree (:meth:`_agree`); it then enters on the ray of the first of them at depth
+        ``1 / rho_init``, in inverse depth about that keyframe's position (module notes), with those
+        bearings as its first factors. Older disagreeing bearings are dropped (``n_rejected_init``)."""
+        slot = {lid: j for j, lid in enumerate(g.landmark_ids)}
+        f_pose, f_lm, f_z = [], [], []
+        for k, lid, b in zip(nodes.tolist(), ids.tolist(), z.tolist(), strict=True):
+            if lid in slot:
+                f_pose.append(k)
+                f_lm.append(slot[lid])
+                f_z.append(b)
+                continue
+            buf = g.pending.setdefault(lid, [])
+            buf.append((k, b))
+            if len(buf) > self.init_consensus:
+                buf.pop(0)
+                g.n_dropped += 1
+            if len(buf) < self.init_consensus or not self._agree(g, buf):
+                continue
+            k0, b0 = buf[0]
+            slot[lid] = len(g.landmark_ids)
+            g.landmark_ids.append(int(lid))
+            g.landmarks = np.vstack([g.landmarks, [[g.poses[k0, 2] + b0, self.rho_init]]])
+            g.lm_centre = np.vstack([g.lm_centre, g.poses[k0, :2][None]])
+            g.registered_t_s[int(lid)] = t_s
+            for kb, bb in buf:
+                f_pose.append(kb)
+                f_lm.append(slot[lid])
+                f_z.append(bb)
+            del g.pending[lid]
+        fp, fl, fz = np.array(f_pose, np.int64), np.array(f_lm, np.int64), np.array(f_z, float)
+        g.f_pose = np.concatenate([g.f_pose, fp])
+        g.f_lm = np.concatenate([g.f_lm, fl])
+        g.f_z = np.concatenate([g.f_z, fz])
+        g.all_pose.append(fp)
+        g.all_lm.append(fl)
+        g.all_z.append(fz)
+
+    def _agree(self, g: _Graph, buf: list[tuple[int, float]]) -> bool:
+        """Whether buffered bearings can come from one point: within ``init_gate_sigmas`` of either the
+        least-squares intersection of their rays (in front of every keyframe) or one direction (a point
+        far away, or seen from one place), at the current keyframe estimates. The sigma is the bearing's
+        and the odometry's heading uncertainty since the first of them, in quadrature. Sporadic wrong
+        identities fail this; a landmark seen while turning on the spot passes at once."""
+        nodes = np.array([k for k, _ in buf], dtype=np.int64)
+        z = np.array([b for _, b in buf])
+        poses = g.poses[nodes]
+        var_th = np.cumsum(self.between_.cov[:, 2, 2])
+        drift = var_th[np.maximum(nodes - 1, 0)] - var_th[max(int(nodes[0]) - 1, 0)]
+        sigma = np.sqrt(self.bearing_sigma_rad**2 + np.abs(drift))
+        ang = poses[:, 2] + z
+        mean = math.atan2(float(np.mean(np.sin(ang))), float(np.mean(np.cos(ang))))
+        if np.all(np.abs(wrap_angle(ang - mean)) <= self.init_gate_sigmas * sigma):
+            return True
+        x, _, _, depths = triangulate_bearings(poses, z)
+        if not np.all(np.isfinite(x)) or np.any(depths <= 0):
+            return False
+        d = x[None] - poses[:, :2]
+        r = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - ang)
+        return bool(np.all(np.abs(r) <= self.init_gate_sigmas * sigma))
+
+    # ------------------------------------------------------------------------------ linearisation
+    def _window_rows(self, g: _Graph) -> _Rows:
+        n = g.n_active - g.n_first
+        n_lm = len(g.landmark_ids)
+        return _Rows(
+            offset=g.n_first, n_pose=n, lm_col=3 * n + 2 * np.arange(n_lm), n_cols=3 * n + 2 * n_lm,
+            start=g.n_first == 0, prior=g.prior is not None,
+            between=np.arange(g.n_first, g.n_active - 1), bearing=np.arange(g.f_z.size),
+            depth=np.arange(n_lm),
+        )
+
+    def _linearise(
+        self, poses: FloatArray, lms: FloatArray, g: _Graph, btw: BetweenFactors, rows: _Rows,
+        *, jacobian: bool = True,
+    ) -> tuple[sp.csr_matrix | None, FloatArray, float]:
+        """Whitened, robust-weighted residuals ``r`` and sparse Jacobian ``J`` of the factors in ``rows``,
+        and the cost (robust loss on the bearings). ``poses`` are the pose variables ``rows.offset...``.
+        Row blocks: start prior (3), marginal prior, between (3 each), bearings, depth priors."""
+        res, coo, cost = [], [], 0.0
+        off = rows.offset
+
+        def block(r: FloatArray, cols: IntArray, vals: FloatArray) -> None:
+            res.append(r)
+            if jacobian:
+                coo.append((cols.reshape(r.size, -1), vals.reshape(r.size, -1)))
+
+        pose_cols = 3 * np.arange(rows.n_pose)[:, None] + np.arange(3)[None]  # (n, 3)
+        if rows.start:
+            e0 = poses[0] - self._prior
+            e0[2] = wrap_angle(e0[2])
+            r0 = self._w_prior @ e0
+            block(r0, np.tile(pose_cols[0], (3, 1)), self._w_prior)
+        if rows.prior and g.prior is not None:
+            p = g.prior
+            x = np.concatenate([poses[p.node - off], lms[p.lm].ravel()])
+            dx = x - p.x_lin
+            dx[2] = wrap_angle(dx[2])
+            lm_cols = (rows.lm_col[p.lm][:, None] + np.arange(2)).ravel()
+            cols = np.concatenate([pose_cols[p.node - off], lm_cols])
+            block(p.J @ dx + p.r0, np.tile(cols, (p.J.shape[0], 1)), p.J)
+        ks = rows.between
+        if ks.size:
+            a = ks - off
+            e, j_a, j_b = between_error(poses[a], poses[a + 1], btw.z[ks])
+            W = btw.sqrt_info[ks]
+            cols = np.concatenate([pose_cols[a], pose_cols[a + 1]], axis=1)  # (k, 6)
+            block(
+                np.einsum("kij,kj->ki", W, e).ravel(),
+                np.repeat(cols, 3, axis=0),
+                np.concatenate([W @ j_a, W @ j_b], axis=2).reshape(-1, 6),
+            )
+        if rows.bearing.size:
+            node, lm = g.f_pose[rows.bearing] - off, g.f_lm[rows.bearing]
+            eb, j_r, j_l = inverse_depth_bearing_error(
+                poses[node], g.lm_centre[lm], lms[lm], g.f_z[rows.bearing]
+            )
+            r_z = eb / self.bearing_sigma_rad
+            w, rho = robust_weights(r_z, self.loss, self.loss_scale)
+            cost += float(np.sum(rho))
+            sw = np.sqrt(w)
+            cols = np.concatenate([pose_cols[node], rows.lm_col[lm][:, None] + np.arange(2)], axis=1)
+            vals = np.column_stack([j_r, j_l]) * (sw / self.bearing_sigma_rad)[:, None]
+            res.append(sw * r_z)
+            if jacobian:
+                coo.append((cols, vals))
+            cost -= 0.5 * float(np.sum(w * r_z * r_z))  # added back with every block below
+        if rows.depth.size:
+            j = rows.depth
+            block(
+                (lms[j, 1] - self.rho_init) / self.sigma_rho,
+                rows.lm_col[j] + 1,
+                np.full(j.size, 1.0 / self.sigma_rho),
+            )
+        r = np.concatenate(res) if res else np.zeros(0)
+        cost += 0.5 * float(r @ r)
+        if not jacobian:
+            return None, r, cost
+        starts = np.cumsum([0] + [c.shape[0] for c, _ in coo])[:-1]
+        rows_idx = np.concatenate(
+            [s + np.repeat(np.arange(c.shape[0]), c.shape[1]) for s, (c, _) in zip(starts, coo, strict=True)]
+        )
+        cols_idx = np.concatenate([c.ravel() for c, _ in coo])
+        vals = np.concatenate([v.ravel() for _, v in coo])
+        J = sp.csr_matrix((vals, (rows_idx, cols_idx)), shape=(r.size, rows.n_cols))
+        return J, r, cost
+
+    # ------------------------------------------------------------------------------ inference
+    def _optimise(self, g: _Graph, btw: BetweenFactors, iterations: int, *, converge: bool = False) -> None:
+        """Levenberg-Marquardt (IRLS for the robust loss) on the window, in place."""
+        rows = self._window_rows(g)
+        n = rows.n_pose
+        poses, lms = g.poses[g.n_first : g.n_active].copy(), g.landmarks.copy()
+        lam = self._lambda
+        _, _, cost = self._linearise(poses, lms, g, btw, rows, jacobian=False)
+        for _ in range(iterations):
+            J, r, _ = self._linearise(poses, lms, g, btw, rows)
+            assert J is not None
+            H = (J.T @ J).tocsr()
+            grad = J.T @ r
+            d = H.diagonal()
+            improved = False
+            for _try in range(8):
+                try:
+                    lu = ArrowSolver(H + sp.diags(lam * np.maximum(d, 1e-9)), 3 * n)
+                except np.linalg.LinAlgError:  # not positive definite: damp harder
+                    lam *= 10.0
+                    continue
+                dx = -lu.solve(grad)
+                new_poses = poses + dx[: 3 * n].reshape(n, 3)
+                new_poses[:, 2] = wrap_angle(new_poses[:, 2])
+                new_lms = lms + dx[3 * n :].reshape(-1, 2)
+                _, _, new_cost = self._linearise(new_poses, new_lms, g, btw, rows, jacobian=False)
+                if np.isfinite(new_cost) and new_cost <= cost:
+                    improved = True
+                    break
+                lam *= 10.0
+            self.n_iterations_ += 1
+            if not improved:
+                break
+            step = float(np.max(np.abs(dx))) if dx.size else 0.0
+            rel = (cost - new_cost) / max(cost, 1e-300)
+            poses, lms, cost = new_poses, new_lms, new_cost
+            lam = max(lam / 10.0, 1e-9)
+            if converge and (rel < self.tolerance or step < self.tolerance):
+                break
+        self._lambda = lam
+        g.poses[g.n_first : g.n_active], g.landmarks = poses, lms
+
+    # ------------------------------------------------------------------------------ marginalisation
+    def _marginalise_old(self, g: _Graph, btw: BetweenFactors) -> None:
+        """Marginalise the keyframes older than ``window_s`` before the newest (module notes)."""
+        assert self.window_s is not None
+        t = self._t_nodes
+        stop = int(np.searchsorted(t, t[g.n_active - 1] - self.window_s, side="left"))
+        stop = min(stop, g.n_active - 2)
+        if stop <= g.n_first:
+            return
+        first = g.n_first
+        in_block = (g.f_pose >= first) & (g.f_pose < stop)
+        bearing = np.flatnonzero(in_block)
+        lm_set = set(g.f_lm[bearing].tolist())
+        if g.prior is not None:
+            lm_set |= set(g.prior.lm.tolist())
+        lm = np.array(sorted(lm_set), dtype=np.int64)
+        m = stop - first  # marginalised poses; variables: their poses, pose `stop`, the landmarks lm
+        n_cols = 3 * (m + 1) + 2 * lm.size
+        lm_col = np.full(len(g.landmark_ids), -1, np.int64)
+        lm_col[lm] = 3 * (m + 1) + 2 * np.arange(lm.size)
+        rows = _Rows(
+            offset=first, n_pose=m + 1, lm_col=lm_col, n_cols=n_cols, start=first == 0,
+            prior=g.prior is not None, between=np.arange(first, stop), bearing=bearing,
+            depth=np.zeros(0, np.int64),
+        )
+        poses = g.poses[first : stop + 1]
+        J, r, _ = self._linearise(poses, g.landmarks, g, btw, rows)
+        assert J is not None
+        Jd = J.toarray()
+        H, grad = Jd.T @ Jd, Jd.T @ r
+        o = 3 * m
+        H_oo, H_os, H_ss = H[:o, :o], H[:o, o:], H[o:, o:]
+        chol = cho_factor(H_oo)
+        K = -cho_solve(chol, H_os)
+        k0 = -cho_solve(chol, grad[:o])
+        H_m = H_ss + H_os.T @ K
+        g_m = grad[o:] + K.T @ grad[:o]
+        H_m = 0.5 * (H_m + H_m.T)
+        lam, V = np.linalg.eigh(H_m)
+        ok = lam > 1e-12 * max(float(lam[-1]), 1e-300)
+        sq = np.sqrt(lam[ok])
+        J_p = sq[:, None] * V[:, ok].T
+        r_p0 = (V[:, ok].T @ g_m) / sq
+        x_s = np.concatenate([g.poses[stop], g.landmarks[lm].ravel()])
+        cov_o = cho_solve(chol, np.eye(o))
+        idx = np.arange(m)
+        cov_diag = cov_o.reshape(m, 3, m, 3)[idx, :, idx, :]
+        g.conditionals.append(
+            _Conditional(first, stop, lm, g.poses[first:stop].copy(), x_s.copy(), K, k0, cov_diag)
+        )
+        g.prior = _MarginalPrior(stop, lm, x_s, J_p, r_p0)
+        keep = ~in_block
+        g.f_pose, g.f_lm, g.f_z = g.f_pose[keep], g.f_lm[keep], g.f_z[keep]
+        g.n_first = stop
+
+    # ------------------------------------------------------------------------------ covariances
+    def _marginals(self, g: _Graph, btw: BetweenFactors) -> tuple[FloatArray, FloatArray]:
+        """Window pose (N, 3, 3; zero before the window) and landmark (L, 2, 2) marginal covariances from
+        ``H = J^T J`` (module notes); keeps the joint of the first window pose and the landmarks."""
+        rows = self._window_rows(g)
+        n, n_lm = rows.n_pose, len(g.landmark_ids)
+        J, _, _ = self._linearise(g.poses[g.n_first : g.n_active], g.landmarks, g, btw, rows)
+        assert J is not None
+        H = (J.T @ J).tocsr()
+        npv = 3 * n
+        A = H[:npv, :npv]
+        idx = np.arange(n)
+        r3 = 3 * idx[:, None, None] + np.arange(3)[None, :, None]
+        c3 = 3 * idx[:, None, None] + np.arange(3)[None, None, :]
+        rr, cc = np.broadcast_arrays(r3, c3)
+        diag = np.asarray(A[rr.ravel(), cc.ravel()]).reshape(n, 3, 3)
+        if n > 1:
+            ru, cu = np.broadcast_arrays(r3[:-1], c3[:-1] + 3)
+            upper = np.asarray(A[ru.ravel(), cu.ravel()]).reshape(n - 1, 3, 3)
+        else:
+            upper = np.zeros((0, 3, 3))
+        pose_cov = block_tridiagonal_inverse_blocks(diag, upper)
+        lm_cov = np.zeros((n_lm, 2, 2))
+        joint = np.zeros((3 + 2 * n_lm, 3 + 2 * n_lm))  # [first window pose, landmarks]
+        joint[:3, :3] = pose_cov[0]
+        if n_lm:
+            try:
+                arrow = ArrowSolver(H, npv)
+            except np.linalg.LinAlgError:  # a landmark its bearings do not determine (e.g. on its centre)
+                arrow = ArrowSolver(H + sp.diags(1e-9 * np.maximum(H.diagonal(), 1e-9)), npv)
+            lam, V = np.linalg.eigh(arrow.S)
+            lam = np.maximum(lam, 1e-12 * max(float(lam[-1]), 1e-300))
+            S_inv = (V / lam) @ V.T
+            lm_cov = np.array([S_inv[2 * j : 2 * j + 2, 2 * j : 2 * j + 2] for j in range(n_lm)])
+            Wp = arrow.A_inv_B.reshape(n, 3, 2 * n_lm)
+            pose_cov = pose_cov + np.einsum("nia,ab,njb->nij", Wp, S_inv, Wp)
+            joint[:3, :3] = pose_cov[0]
+            joint[:3, 3:] = -Wp[0] @ S_inv
+            joint[3:, :3] = joint[:3, 3:].T
+            joint[3:, 3:] = S_inv
+        self._first_joint = joint
+        out = np.zeros((g.poses.shape[0], 3, 3))
+        out[g.n_first : g.n_active] = pose_cov
+        return out, lm_cov
+
+    def _back_substitute(self, g: _Graph, pose_cov: FloatArray, lm_cov: FloatArray) -> FloatArray:
+        """Marginalised keyframes from the conditionals, newest first (module notes): means
+        ``x_o = x_lin_o + k0 + K (x_s - x_lin_s)`` and marginals ``cov_o + K Sigma_s K^T``."""
+        joint = self._first_joint  # over [pose of the next block's first keyframe, all landmarks]
+        all_lm = np.arange(len(g.landmark_ids))
+        joint_lm = all_lm
+        for c in reversed(g.conditionals):
+            m = c.stop - c.first
+            x_s = np.concatenate([g.poses[c.stop], g.landmarks[c.lm].ravel()])
+            dx = x_s - c.x_lin_s
+            dx[2] = wrap_angle(dx[2])
+            delta = (c.k0 + c.K @ dx).reshape(m, 3)
+            new = c.x_lin_o + delta
+            new[:, 2] = wrap_angle(new[:, 2])
+            g.poses[c.first : c.stop] = new
+            pos = np.searchsorted(joint_lm, c.lm)  # c.lm is a subset of joint_lm
+            sel = np.concatenate([np.arange(3), 3 + (2 * pos[:, None] + np.arange(2)).ravel()])
+            sigma_s = joint[np.ix_(sel, sel)]
+            Km = c.K.reshape(m, 3, -1)
+            pose_cov[c.first : c.stop] = c.cov_diag + np.einsum("mia,ab,mjb->mij", Km, sigma_s, Km)
+            first = Km[0]
+            nxt = np.zeros((3 + 2 * c.lm.size, 3 + 2 * c.lm.size))
+            nxt[:3, :3] = pose_cov[c.first]
+            nxt[:3, 3:] = first @ sigma_s[:, 3:]
+            nxt[3:, :3] = nxt[:3, 3:].T
+            nxt[3:, 3:] = sigma_s[3:, 3:]
+            joint, joint_lm = nxt, c.lm
+        return 0.5 * (pose_cov + np.swapaxes(pose_cov, 1, 2))
