@@ -3,10 +3,21 @@
 50 runs (seeds 0..49) of 3 laps per mode through ``visnav.pipelines.runner.run_many`` (local process pool;
 ``--scheduler tcp://host:8786`` for a Dask cluster). Bearings: the true bearings of the well-visible
 posters plus 0.003 rad noise at 5 Hz (``bearings="geometry"``; rendering and recognising ~1000 frames per
-run would take minutes per run). Prints, per mode, the robot-pose NEES averaged over runs and time, the
-share of time steps whose run-average lies in the two-sided 95 % chi-square band (3 dof, n runs), the
-mean ATE, and the landmark RMSE over the registered landmarks (``n_landmarks``; every landmark of the
-delayed modes, the inverse-depth landmarks whose position std fell under 0.15 m) and over all of them.
+run would take minutes per run).
+
+Printed per mode, Bar-Shalom's Monte Carlo consistency test of the robot-pose NEES (3 dof;
+:func:`visnav.estimation.consistency_test`, Bar-Shalom, Li and Kirubarajan 2001, Sec. 5.4.2), two
+different statistics with two different bands:
+
+* per time step, the NEES averaged over the N runs, against its band ``chi2(N * 3) / N``
+  (``step_band``), and the fraction of the time steps inside it (``steps_in_step_band``; 0.95 expected);
+* the time average (over all runs and steps, ``nees_time_average``) against its own band
+  ``chi2(N * T * 3) / (N * T)`` (``time_average_band``; it assumes independent steps, so it is a
+  necessary check only: a filter's errors are correlated in time).
+
+Also the median of the run means (no band), the mean ATE, and the landmark RMSE over the registered
+landmarks (``n_landmarks``; every landmark of the delayed modes, the inverse-depth landmarks whose
+position std fell under 0.15 m) and over all of them.
 
     .venv/bin/python benchmarks/slam_consistency.py [--runs 50] [--modes paper,consistent,inverse-depth]
         [--scheduler ADDRESS] [--workers N] [--from-pixels]
@@ -25,7 +36,7 @@ import argparse
 
 import numpy as np
 
-from visnav.estimation import chi2_band, consistency_test
+from visnav.estimation import consistency_test
 from visnav.pipelines.runner import run_many
 from visnav.pipelines.slam import consistency_task
 
@@ -57,8 +68,7 @@ def main() -> None:
         progress=True,
         description="SLAM Monte Carlo",
     )
-    lo, hi = chi2_band(3, args.runs)
-    print(f"runs={args.runs} laps={args.laps} bearings={bearings} band95_avg_nees=[{lo:.3f},{hi:.3f}]")
+    print(f"runs={args.runs} laps={args.laps} bearings={bearings} dof=3 probability=0.95")
     for mode, calib in [(m, c) for m in modes for c in calibs]:
         rs = [
             r
@@ -68,11 +78,14 @@ def main() -> None:
         n = min(len(r["nees"]) for r in rs)
         values = np.array([r["nees"][:n] for r in rs])
         test = consistency_test(values, dof=3)
-        avg = float(values.mean())
+        step_lo, step_hi = test.band
+        avg_lo, avg_hi = test.time_average_band
         print(
-            f"mode={mode} calibration={'on' if calib else 'off'} nees_avg={avg:.3f} "
+            f"mode={mode} calibration={'on' if calib else 'off'} "
+            f"step_band=[{step_lo:.3f},{step_hi:.3f}] steps_in_step_band={test.fraction_inside:.3f} "
+            f"nees_time_average={test.time_average:.3f} time_average_band=[{avg_lo:.3f},{avg_hi:.3f}] "
+            f"time_average_in_band={test.time_average_inside} "
             f"nees_median_of_run_means={np.median(values.mean(axis=1)):.3f} "
-            f"in_band={lo <= avg <= hi} steps_in_band={test.fraction_inside:.3f} "
             f"ate_mean_m={np.mean([r['ate_rmse_m'] for r in rs]):.3f} "
             f"ate_aligned_mean_m={np.mean([r['ate_rmse_aligned_m'] for r in rs]):.3f} "
             f"heading_err_mean_deg={np.mean([r['final_heading_error_deg'] for r in rs]):.2f} "

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from visnav.errors import ConfigError
-from visnav.estimation import EKF, BearingModel, nees
+from visnav.estimation import EKF, BearingModel, integrate_odometry, nees
 from visnav.geometry import arc_step, wrap_angle
 from visnav.sensors import OdometryLog
 from visnav.slam import (
@@ -171,8 +171,11 @@ def _circle_run(rng, n_steps=600, dt=0.1, sigma=0.01):
 
 
 def test_inverse_depth_slam_is_consistent_on_a_synthetic_run():
-    """Average robot NEES over a few runs stays in a loose band (3 dof: expect ~3) and the map is right."""
-    means = []
+    """Odometry noise drawn from the filter's own model: the robot NEES (3 dof), averaged over each run and
+    then over 4 runs, is about 3 (measured 2.77: 2.56, 2.02, 4.05, 2.46), the path far better than dead
+    reckoning and the map right. The band is wide for the correlation of a run's steps, and still fails
+    on a dropped landmark-robot cross-covariance, a sign error in the bearing Jacobian or no update."""
+    means, ratios = [], []
     for seed in range(4):
         rng = np.random.default_rng(seed)
         model, poses, odo, t_obs, ids, b, lms = _circle_run(rng)
@@ -181,12 +184,16 @@ def test_inverse_depth_slam_is_consistent_on_a_synthetic_run():
         err = res.trajectory.poses - poses
         err[:, 2] = wrap_angle(err[:, 2])
         means.append(float(np.mean(nees(err, res.pose_covs))))
+        dead = integrate_odometry(odo, poses[0]).poses
+        ratios.append(np.sqrt(np.mean(np.sum(err[:, :2] ** 2, axis=1)))
+                      / np.sqrt(np.mean(np.sum((dead[:, :2] - poses[:, :2]) ** 2, axis=1))))
         lm_ids, lm_means, _ = res.landmark_arrays()
         lm_err = np.linalg.norm(lm_means - np.array([lms[i] for i in lm_ids]), axis=1)
         assert len(lm_ids) >= 6 and np.median(lm_err) < 0.6
         assert np.all(np.isfinite(res.trajectory.poses))
-    print("NEES per run", means)
-    assert 0.5 < np.mean(means) < 9.0, means
+    print("NEES per run", means, "ATE / dead reckoning", ratios)
+    assert 1.5 < np.mean(means) < 4.5, means
+    assert np.mean(ratios) < 0.5, ratios
 
 
 def test_nan_and_outlier_bearings_are_counted_rejections(rng):

@@ -109,8 +109,9 @@ def test_consistent_mode_is_consistent_over_seeds():
             mean, cov = landmark_point(ekf, 3)
             landmark[mode].append(float((mean - lm) @ np.linalg.solve(cov, mean - lm)))
     print({m: (np.mean(robot[m]), np.mean(landmark[m])) for m in robot})
-    assert 1.0 < np.mean(robot["consistent"]) < 6.0
-    assert 0.5 < np.mean(landmark["consistent"]) < 5.0
+    # measured: robot 5.42, landmark 3.43 (12 runs; 3 and 2 dof); the paper mode's landmark NEES 2463
+    assert 3.0 < np.mean(robot["consistent"]) < 6.0
+    assert 1.5 < np.mean(landmark["consistent"]) < 5.0
     assert np.mean(landmark["paper"]) > 3 * np.mean(landmark["consistent"])
 
 
@@ -126,7 +127,7 @@ def test_pending_clones_are_not_reported_as_landmarks():
 
 
 def test_living_room_lap_is_consistent_and_deterministic():
-    """One lap of the living room (geometric bearings): robot NEES near 3, not the old 30-100."""
+    """One lap of the living room (geometric bearings): robot NEES about 1.3, not the old 30-100."""
     from visnav.pipelines.slam import slam_on_living_room
 
     runs = [
@@ -137,7 +138,7 @@ def test_living_room_lap_is_consistent_and_deterministic():
     err = a.trajectory.poses - runs[0].truth.poses
     err[:, 2] = wrap_angle(err[:, 2])
     mean_nees = float(np.mean(nees(err, a.pose_covs + 1e-12 * np.eye(3))))
-    assert 0.3 < mean_nees < 8.0, mean_nees
+    assert 0.7 < mean_nees < 3.0, mean_nees  # measured 1.32 (one lap, 3 dof; conservative, as in 50 runs)
     assert runs[0].metrics["n_landmarks"] >= 3
     assert all(lid >= 0 for lid in a.landmarks)
 

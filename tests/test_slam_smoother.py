@@ -340,10 +340,10 @@ def consistent_runs():
 
 def test_landmark_and_pose_errors_are_consistent_with_their_covariances(consistent_runs):
     """Odometry noise drawn from the smoother's own model: over 4 runs (32 landmarks, 2 dof) the mean
-    landmark NEES is about 2 and the mean robot-pose NEES (3 dof) about 3 (measured: 2.3 and 2.8). The
-    bands are wide for the correlation within a run, and still fail on a covariance 3x too large or too
-    small, on the landmark block without its Schur complement or without the inverse-depth Jacobian,
-    and on pose marginals missing the landmarks' share."""
+    landmark NEES is about 2 and the mean robot-pose NEES (3 dof) about 3 (measured: 1.58 and 2.35). The
+    bands are wide for the correlation within a run, and still fail on the landmark block without its
+    Schur complement or without the inverse-depth Jacobian, on pose marginals missing the landmarks'
+    share, and on a bearing sigma used as a variance."""
     lm_nees, pose_nees = [], []
     for p, res in consistent_runs:
         for i, lm in res.landmarks.items():
@@ -353,8 +353,8 @@ def test_landmark_and_pose_errors_are_consistent_with_their_covariances(consiste
         err[:, 2] = wrap_angle(err[:, 2])
         pose_nees.append(float(np.mean(nees(err, res.pose_covs))))
     assert len(lm_nees) == 32
-    assert 1.0 < np.mean(lm_nees) < 4.5, lm_nees
-    assert 1.5 < np.mean(pose_nees) < 6.0, pose_nees
+    assert 0.8 < np.mean(lm_nees) < 3.5, lm_nees
+    assert 1.2 < np.mean(pose_nees) < 4.5, pose_nees
 
 
 def test_fixed_lag_equals_batch_when_it_converges_before_marginalising():

@@ -48,6 +48,7 @@ from visnav.trajectory import Trajectory
 
 __all__ = [
     "make_smoother",
+    "mrclam_inputs",
     "run_living_room_smoother",
     "run_mrclam_smoother",
     "smooth_log",
@@ -133,6 +134,32 @@ def _clip_to(result: SlamResult, truth: Trajectory) -> SlamResult:
     )
 
 
+def mrclam_inputs(
+    sequence_dir: Path, robot: int, *, max_time_s: float | None = None
+) -> tuple[OdometryLog, Any, np.ndarray, Trajectory | None, dict[int, Any]]:
+    """What the robot side gets from one MRCLAM robot, as the EKF job prepares it: the commanded odometry
+    (delayed by ``command_delay_s`` and scaled by ``odometry_scale`` of ``MRCLAM_DEFAULTS``), the landmark
+    bearings, and the start pose; plus, for evaluation, the ground truth (``None`` without one) and the
+    surveyed landmarks."""
+    from visnav.datasets import load_mrclam
+
+    seq = load_mrclam(sequence_dir, robot)
+    odo, meas = seq.odometry, seq.landmark_measurements
+    delay = float(MRCLAM_DEFAULTS["command_delay_s"])
+    if delay:
+        odo = delayed_odometry(odo, delay)
+    v_scale, w_scale = MRCLAM_DEFAULTS["odometry_scale"]  # one calibration for every robot and sequence
+    if (v_scale, w_scale) != (1.0, 1.0):
+        odo = OdometryLog(odo.t_s, v_scale * odo.v_mps, w_scale * odo.omega_radps)
+    if max_time_s is not None:
+        keep = odo.t_s <= odo.t_s[0] + max_time_s
+        odo = OdometryLog(odo.t_s[keep], odo.v_mps[keep], odo.omega_radps[keep])
+        meas = meas.select(meas.t_s <= odo.t_s[-1])
+    gt = seq.ground_truth
+    start = gt.interpolate([odo.t_s[0]]).poses[0] if gt is not None else np.zeros(3)
+    return odo, meas, start, gt, seq.landmarks
+
+
 def smoother_on_mrclam(
     sequence_dir: Path,
     robot: int,
@@ -143,30 +170,18 @@ def smoother_on_mrclam(
 ) -> SlamRun:
     """The smoother on one MRCLAM robot (bearings only, barcode association, commanded odometry, start at
     the ground-truth pose as :func:`visnav.pipelines.slam.slam_on_mrclam` does); no files."""
-    from visnav.datasets import load_mrclam
-
     on_stage(f"loading MRCLAM robot {robot}")
-    seq = load_mrclam(sequence_dir, robot)
-    odo, meas = seq.odometry, seq.landmark_measurements
-    delay = float(MRCLAM_DEFAULTS["command_delay_s"])
-    if delay:
-        odo = delayed_odometry(odo, delay)
-    if max_time_s is not None:
-        keep = odo.t_s <= odo.t_s[0] + max_time_s
-        odo = OdometryLog(odo.t_s[keep], odo.v_mps[keep], odo.omega_radps[keep])
-        meas = meas.select(meas.t_s <= odo.t_s[-1])
-    gt = seq.ground_truth
-    start = gt.interpolate([odo.t_s[0]]).poses[0] if gt is not None else np.zeros(3)
+    odo, meas, start, gt, landmarks = mrclam_inputs(sequence_dir, robot, max_time_s=max_time_s)
     on_stage("bearing-only smoothing")
     smoother = make_smoother(MRCLAM_DEFAULTS, **(smoother_options or {}))
     run = smooth_log(
         smoother, odo, meas.t_s, meas.subject, meas.bearing_rad, start,
-        truth=seq.ground_truth, landmarks_true=seq.landmarks,
+        truth=gt, landmarks_true=landmarks,
     )
     run.metrics["sequence"] = {
         "folder": str(sequence_dir),
         "robot": robot,
-        "has_ground_truth": seq.ground_truth is not None,
+        "has_ground_truth": gt is not None,
         "n_bearings": len(meas),
         "duration_s": float(odo.t_s[-1] - odo.t_s[0]),
     }

@@ -1,0 +1,119 @@
+"""A smoother whose cost does not grow (issue 16): time per keyframe over a long run, and the price in ATE.
+
+``--estimator smoother`` keeps a window of ``window_s`` (180 s) of keyframes and marginalises the older ones
+into a prior on the first kept pose and the landmarks (:class:`visnav.slam.smoother.BearingOnlySmoother`,
+fixed lag). Beside it, in the same process, the batch smoother (``window_s=None``: every keyframe kept,
+the whole graph re-solved every ``solve_every_s``). Printed per run:
+
+* ``per_keyframe_ms_at_10min`` / ``_at_60min`` (or at the end of a shorter recording): the wall time of
+  the online steps (append, re-solve, marginalise) finished within +-1 minute of that time, divided by the
+  keyframes they added (median over those steps), for both estimators, and their ratio;
+* ``ate_m`` of each final estimate and ``ate_ratio_fixed_lag_to_batch`` (the fixed lag's own estimate:
+  every keyframe back-substituted from the conditionals kept at marginalisation; no batch pass).
+
+Runs: the living room for ``--laps`` laps (51 laps, about 60 minutes; bearings from geometry, 5 Hz), and
+every robot of MRCLAM Dataset 6 (15 minutes each: there ``_at_60min`` is the end of the recording).
+The machine is shared: the ratios, measured side by side in one run, are what counts.
+
+    .venv/bin/python benchmarks/slam_smoother_cost.py [--laps 51] [--robots 1,2,3,4,5] [--skip-room]
+        [--skip-mrclam] [--batch-solve-every-s 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from visnav.eval.metrics import ate
+
+
+def per_keyframe_ms(sm, t_s: float) -> float:
+    """Median over the online steps ending within +-60 s of ``t_s`` (data time from the start) of the
+    step's wall time per keyframe it added, ms."""
+    t = sm.chunk_t_s_ - sm.chunk_t_s_[0] + sm.solve_every_s
+    sel = (np.abs(t - t_s) <= 60.0) & (sm.chunk_keyframes_ > 0)
+    if not np.any(sel):
+        return float("nan")
+    return float(1e3 * np.median(np.asarray(sm.solve_s_)[sel] / sm.chunk_keyframes_[sel]))
+
+
+def compare(name: str, odometry, t_s, ids, z, start, truth, make, batch_every_s: float) -> None:
+    rows = {}
+    for label, kw in (("fixed_lag", {}), ("batch", {"window_s": None, "solve_every_s": batch_every_s})):
+        sm = make(**kw)
+        t0 = time.perf_counter()
+        res = sm.run(odometry, t_s, ids, z, start_pose=start, start_cov=np.diag([1e-6, 1e-6, 1e-6]))
+        wall = time.perf_counter() - t0
+        est = res.trajectory.slice_time(truth.t_s[0], truth.t_s[-1])
+        rows[label] = (sm, ate(truth.interpolate(est.t_s), est, align=False).rmse_m, wall)
+    duration = float(odometry.t_s[-1] - odometry.t_s[0])
+    late = min(3600.0, duration - 60.0)
+    lag, batch = rows["fixed_lag"][0], rows["batch"][0]
+    f10, f60 = per_keyframe_ms(lag, 600.0), per_keyframe_ms(lag, late)
+    b10, b60 = per_keyframe_ms(batch, 600.0), per_keyframe_ms(batch, late)
+    print(
+        f"run={name} duration_min={duration / 60:.1f} late_min={late / 60:.1f} keyframes={lag.n_nodes_} "
+        f"fixed_lag_per_keyframe_ms_at_10min={f10:.2f} fixed_lag_per_keyframe_ms_at_late={f60:.2f} "
+        f"fixed_lag_ratio_late_to_10min={f60 / f10:.2f} "
+        f"batch_per_keyframe_ms_at_10min={b10:.2f} batch_per_keyframe_ms_at_late={b60:.2f} "
+        f"batch_ratio_late_to_10min={b60 / b10:.2f} "
+        f"ate_fixed_lag_m={rows['fixed_lag'][1]:.3f} ate_batch_m={rows['batch'][1]:.3f} "
+        f"ate_ratio_fixed_lag_to_batch={rows['fixed_lag'][1] / rows['batch'][1]:.3f} "
+        f"wall_fixed_lag_s={rows['fixed_lag'][2]:.1f} wall_batch_s={rows['batch'][2]:.1f} "
+        f"batch_solve_every_s={batch_every_s:g}",
+        flush=True,
+    )
+
+
+def living_room(laps: int, batch_every_s: float) -> None:
+    from visnav.pipelines.slam import LIVING_ROOM_DEFAULTS, geometric_bearings
+    from visnav.pipelines.slam_smoother import make_smoother
+    from visnav.sim import run_living_room
+
+    sim = run_living_room(seed=0, laps=laps)
+    stream = geometric_bearings(sim, camera_rate_hz=5.0, seed=0)
+
+    def make(**kw):
+        return make_smoother(LIVING_ROOM_DEFAULTS, **kw)
+
+    compare(
+        f"living-room-{laps}-laps", sim.odometry, stream.t_s, stream.object_id, stream.bearing_rad,
+        sim.ground_truth.poses[0], sim.ground_truth, make, batch_every_s,
+    )
+
+
+def mrclam(robot: int, batch_every_s: float) -> None:
+    from visnav.datasets import dataset_dir
+    from visnav.pipelines.slam import MRCLAM_DEFAULTS
+    from visnav.pipelines.slam_smoother import make_smoother, mrclam_inputs
+
+    odo, meas, start, truth, _ = mrclam_inputs(dataset_dir("MRCLAM_Dataset6"), robot)
+
+    def make(**kw):
+        return make_smoother(MRCLAM_DEFAULTS, **kw)
+
+    compare(f"mrclam-ds6-robot{robot}", odo, meas.t_s, meas.subject, meas.bearing_rad, start, truth, make,
+            batch_every_s)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--laps", type=int, default=51)
+    ap.add_argument("--robots", default="1,2,3,4,5")
+    ap.add_argument("--skip-room", action="store_true")
+    ap.add_argument("--skip-mrclam", action="store_true")
+    ap.add_argument("--room-batch-solve-every-s", type=float, default=30.0,
+                    help="re-solve period of the batch comparison in the long room run (MRCLAM: 5 s, as the "
+                    "fixed lag)")
+    args = ap.parse_args()
+    if not args.skip_mrclam:
+        for robot in (int(r) for r in args.robots.split(",")):
+            mrclam(robot, 5.0)
+    if not args.skip_room:
+        living_room(args.laps, args.room_batch_solve_every_s)
+
+
+if __name__ == "__main__":
+    main()
