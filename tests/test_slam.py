@@ -175,7 +175,7 @@ def test_inverse_depth_slam_is_consistent_on_a_synthetic_run():
     then over 4 runs, is about 3 (measured 2.77: 2.56, 2.02, 4.05, 2.46), the path far better than dead
     reckoning and the map right. The band is wide for the correlation of a run's steps, and still fails
     on a dropped landmark-robot cross-covariance, a sign error in the bearing Jacobian or no update."""
-    means, ratios = [], []
+    means, ratios, lm_medians = [], [], []
     for seed in range(4):
         rng = np.random.default_rng(seed)
         model, poses, odo, t_obs, ids, b, lms = _circle_run(rng)
@@ -189,11 +189,13 @@ def test_inverse_depth_slam_is_consistent_on_a_synthetic_run():
                       / np.sqrt(np.mean(np.sum((dead[:, :2] - poses[:, :2]) ** 2, axis=1))))
         lm_ids, lm_means, _ = res.landmark_arrays()
         lm_err = np.linalg.norm(lm_means - np.array([lms[i] for i in lm_ids]), axis=1)
-        assert len(lm_ids) >= 6 and np.median(lm_err) < 0.6
+        assert len(lm_ids) >= 6
+        lm_medians.append(float(np.median(lm_err)))
         assert np.all(np.isfinite(res.trajectory.poses))
-    print("NEES per run", means, "ATE / dead reckoning", ratios)
+    print("NEES per run", means, "ATE / dead reckoning", ratios, "median landmark error", lm_medians)
+    assert np.mean(ratios) < 0.5, ratios  # measured 0.39
     assert 1.5 < np.mean(means) < 4.5, means
-    assert np.mean(ratios) < 0.5, ratios
+    assert max(lm_medians) < 0.6, lm_medians
 
 
 def test_nan_and_outlier_bearings_are_counted_rejections(rng):

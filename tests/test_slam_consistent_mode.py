@@ -141,6 +141,8 @@ def test_living_room_lap_is_consistent_and_deterministic():
     assert 0.7 < mean_nees < 3.0, mean_nees  # measured 1.32 (one lap, 3 dof; conservative, as in 50 runs)
     assert runs[0].metrics["n_landmarks"] >= 3
     assert all(lid >= 0 for lid in a.landmarks)
+    m = runs[0].metrics  # measured: 0.29 m against 0.91 m for the odometry (0.40 m with no update after
+    assert m["ate_rmse_m"] < 0.35, m["ate_rmse_m"]  # registration: the registrations' own updates only)
 
 
 def test_consistent_mode_options_are_checked():
