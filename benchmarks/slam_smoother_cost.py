@@ -86,13 +86,12 @@ def living_room(laps: int, batch_every_s: float) -> None:
 
 def mrclam(robot: int, batch_every_s: float) -> None:
     from visnav.datasets import dataset_dir
-    from visnav.pipelines.slam import MRCLAM_DEFAULTS
-    from visnav.pipelines.slam_smoother import make_smoother, mrclam_inputs
+    from visnav.pipelines.slam_smoother import make_smoother, mrclam_inputs, mrclam_smoother_settings
 
     odo, meas, start, truth, _ = mrclam_inputs(dataset_dir("MRCLAM_Dataset6"), robot)
 
     def make(**kw):
-        return make_smoother(MRCLAM_DEFAULTS, **kw)
+        return make_smoother(mrclam_smoother_settings(), **kw)
 
     compare(f"mrclam-ds6-robot{robot}", odo, meas.t_s, meas.subject, meas.bearing_rad, start, truth, make,
             batch_every_s)

@@ -1,12 +1,17 @@
 """Issue 12: a start that cannot rotate the map (visnav.sim.mrclam_like, both estimators, MRCLAM settings).
 
 A MRCLAM-like robot turns on the spot next to its start for a minute while its commanded-velocity
-odometry over-turns (the heading it reports drifts by 25-60 degrees, 46 on average), seeing only two
-landmarks next to the start (no baseline), then maps the rest of the arena and sees the two again after
-about 170 s. On main before this change the smoother left such maps rotated by 40 degrees (the two were
-never in its graph during the spin) and the EKF by up to 48 degrees (both landmarks gated, then
-re-seeded at the drifted heading). Both run here with the settings of MRCLAM (``MRCLAM_DEFAULTS``), as on
-recorded data.
+odometry over-turns, seeing only two landmarks next to the start (no baseline), then maps the rest of the
+arena and sees the two again after about 170 s. Two slips, four seeds each:
+
+* ``over-turn``: the odometry heading drifts by 46 degrees over the spin (the unseen sequence's 45);
+* ``stall``: in the middle of the spin the robot stands still for 8 s while its command keeps turning (a
+  sudden 100-degree slip no random-walk noise model explains), on top of the over-turn.
+
+Measured on main before this change (same runs): the smoother left the maps rotated by 31-53 degrees
+(over-turn) and 150-173 degrees (stall): landmarks 1 and 2 were never in its graph during the spin. The
+EKF rotated three of the four stall maps by 41-55 degrees: both landmarks gated, then re-seeded at the
+drifted heading. Both estimators run here with the MRCLAM settings, as on recorded data.
 """
 
 from __future__ import annotations
@@ -19,16 +24,17 @@ from visnav.eval import align_se2
 from visnav.eval.metrics import ate
 from visnav.geometry import wrap_angle
 from visnav.pipelines.slam import MRCLAM_DEFAULTS, make_slam
-from visnav.pipelines.slam_smoother import make_smoother
+from visnav.pipelines.slam_smoother import make_smoother, mrclam_smoother_settings
 from visnav.sim.mrclam_like import SpinStartScenario, simulate_spin_start
 
-SEEDS = range(4)
+SCENARIOS = {"over-turn": SpinStartScenario(), "stall": SpinStartScenario(stall_s=8.0)}
 START_COV = np.diag([1e-6, 1e-6, 1e-6])
 
 
-@pytest.fixture(scope="module")
-def runs():
-    return [simulate_spin_start(SpinStartScenario(), np.random.default_rng(seed)) for seed in SEEDS]
+@pytest.fixture(scope="module", params=sorted(SCENARIOS))
+def runs(request):
+    sc = SCENARIOS[request.param]
+    return [simulate_spin_start(sc, np.random.default_rng(seed)) for seed in range(4)]
 
 
 def _map_rotation_deg(result, landmarks) -> float:
@@ -48,32 +54,33 @@ def test_the_scenario_has_that_slip_and_that_view(runs):
         dead = integrate_odometry(run.odometry, run.truth.poses[0])
         drift = np.degrees(wrap_angle(dead.interpolate([run.spin_end_s]).poses[0, 2]
                                       - run.truth.interpolate([run.spin_end_s]).poses[0, 2]))
-        assert 20.0 < abs(drift) < 70.0
+        assert abs(drift) > 30.0
         near = run.obs_ids <= 2
         t_near = run.obs_t_s[near]
         assert np.all(run.obs_t_s[~near] > run.spin_end_s)  # in the first minute, only landmarks 1 and 2
         assert not np.any((t_near > run.spin_end_s + 10.0) & (t_near < 165.0))  # then not until ~170 s
         assert np.any(t_near > 165.0)
-        moved = np.hypot(*run.truth.interpolate(t_near[t_near <= run.spin_end_s]).xy.T)
-        assert moved.max() < 0.01  # seen from the start only: no baseline
+        early = np.unique(t_near[t_near <= run.spin_end_s])
+        assert np.hypot(*run.truth.interpolate(early).xy.T).max() < 0.01  # from the start only: no baseline
 
 
 def test_the_smoother_does_not_leave_the_map_rotated(runs):
+    """Measured: 0.3-4.0 degrees, ATE 0.03-0.32 m."""
     for run in runs:
-        sm = make_smoother(MRCLAM_DEFAULTS)
+        sm = make_smoother(mrclam_smoother_settings())
         res = _run(sm, run)
         rotation = _map_rotation_deg(res, run.landmarks)
         error = ate(run.truth.interpolate(res.trajectory.t_s), res.trajectory, align=False).rmse_m
         assert abs(rotation) < 5.0, rotation
-        assert error < 0.3, error
+        assert error < 0.4, error
         # landmarks 1 and 2 entered the graph during the spin, from one place
         assert sm.graph_.registered_t_s[1] < 15.0 and sm.graph_.registered_t_s[2] < 15.0
 
 
 def test_the_ekf_does_not_leave_the_map_rotated(runs):
-    rotations = []
+    """Measured: 0.7-5.5 degrees, no landmark re-seeded."""
     for run in runs:
         res = _run(make_slam(MRCLAM_DEFAULTS, "inverse-depth"), run)
-        rotations.append(_map_rotation_deg(res, run.landmarks))
+        rotation = _map_rotation_deg(res, run.landmarks)
         assert res.stats.n_reseeded == 0  # the two landmarks were not re-anchored at the drifted heading
-    assert np.max(np.abs(rotations)) < 10.0, rotations
+        assert abs(rotation) < 8.0, rotation

@@ -16,7 +16,8 @@ online re-solve time (the smoother has no per-bearing update) and ``realtime_fac
 duration over the wall time of the whole run.
 
 Settings per source, never per sequence: the bearing noise and the odometry noise model are the EKF's
-(``MRCLAM_DEFAULTS`` / ``LIVING_ROOM_DEFAULTS``); the smoother's own defaults hold for every source.
+(``MRCLAM_DEFAULTS`` / ``LIVING_ROOM_DEFAULTS``), for MRCLAM overridden by ``MRCLAM_SMOOTHER_DEFAULTS``
+(chosen on the tune split); the smoother's own defaults hold for every source.
 """
 
 from __future__ import annotations
@@ -43,11 +44,14 @@ from visnav.pipelines.slam import (
 )
 from visnav.sensors import OdometryLog
 from visnav.slam.ekf_slam import SlamResult
+from visnav.slam.models import RateOdometryModel
 from visnav.slam.smoother import BearingOnlySmoother
 from visnav.trajectory import Trajectory
 
 __all__ = [
+    "MRCLAM_SMOOTHER_DEFAULTS",
     "make_smoother",
+    "mrclam_smoother_settings",
     "mrclam_inputs",
     "run_living_room_smoother",
     "run_mrclam_smoother",
@@ -57,6 +61,24 @@ __all__ = [
 ]
 
 START_COV = np.diag([1e-6, 1e-6, 1e-6])  # the known start pose (1 mm, 1 mrad) defines the map frame
+
+#: The smoother's own MRCLAM settings over ``MRCLAM_DEFAULTS`` (the EKF's), chosen on the tune split (DS6
+#: robots 1-2; docs/evaluation.md): the commands take effect 0.2 s late (the lag that minimises the
+#: turn-rate error against the ground truth), the odometry noise fitted to those robots' heading and
+#: distance errors over 1-5 s windows, and the bearing noise nearer the measured 0.012-0.019 rad rms (the
+#: EKF keeps 0.035 rad and no delay: both measured worse for it on robot 1, 2.7 m against 0.57 m).
+MRCLAM_SMOOTHER_DEFAULTS: dict[str, Any] = {
+    "command_delay_s": 0.2,
+    "bearing_sigma_rad": 0.02,
+    "motion": RateOdometryModel(
+        k_ds=0.07, k_dth=0.08, k_dth_ds=0.0, k_dt_v=0.01, k_dt_w=0.016, k_dth_spot=0.17
+    ),
+}
+
+
+def mrclam_smoother_settings() -> dict[str, Any]:
+    """``MRCLAM_DEFAULTS`` with the smoother's own MRCLAM settings on top (for :func:`make_smoother`)."""
+    return {**MRCLAM_DEFAULTS, **MRCLAM_SMOOTHER_DEFAULTS}
 
 
 def make_smoother(source_defaults: dict[str, Any], **overrides: Any) -> BearingOnlySmoother:
@@ -138,14 +160,15 @@ def mrclam_inputs(
     sequence_dir: Path, robot: int, *, max_time_s: float | None = None
 ) -> tuple[OdometryLog, Any, np.ndarray, Trajectory | None, dict[int, Any]]:
     """What the robot side gets from one MRCLAM robot, as the EKF job prepares it: the commanded odometry
-    (delayed by ``command_delay_s`` and scaled by ``odometry_scale`` of ``MRCLAM_DEFAULTS``), the landmark
+    (delayed by ``command_delay_s`` of ``MRCLAM_SMOOTHER_DEFAULTS``, scaled by ``odometry_scale`` of
+    ``MRCLAM_DEFAULTS``), the landmark
     bearings, and the start pose; plus, for evaluation, the ground truth (``None`` without one) and the
     surveyed landmarks."""
     from visnav.datasets import load_mrclam
 
     seq = load_mrclam(sequence_dir, robot)
     odo, meas = seq.odometry, seq.landmark_measurements
-    delay = float(MRCLAM_DEFAULTS["command_delay_s"])
+    delay = float(MRCLAM_SMOOTHER_DEFAULTS["command_delay_s"])
     if delay:
         odo = delayed_odometry(odo, delay)
     v_scale, w_scale = MRCLAM_DEFAULTS["odometry_scale"]  # one calibration for every robot and sequence
@@ -173,7 +196,7 @@ def smoother_on_mrclam(
     on_stage(f"loading MRCLAM robot {robot}")
     odo, meas, start, gt, landmarks = mrclam_inputs(sequence_dir, robot, max_time_s=max_time_s)
     on_stage("bearing-only smoothing")
-    smoother = make_smoother(MRCLAM_DEFAULTS, **(smoother_options or {}))
+    smoother = make_smoother(mrclam_smoother_settings(), **(smoother_options or {}))
     run = smooth_log(
         smoother, odo, meas.t_s, meas.subject, meas.bearing_rad, start,
         truth=gt, landmarks_true=landmarks,

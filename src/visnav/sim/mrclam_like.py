@@ -60,9 +60,10 @@ class SpinStartScenario:
         True / commanded turn rate and speed while driving.
     speed_mps : float, default=0.25
         Driving speed.
-    k_dth : float, default=0.05, rad / rad^(1/2); k_ds : float, default=0.02, m / m^(1/2);
-    k_dt_w : float, default=0.005, rad / s^(1/2)
-        Random-walk odometry noise added to the commands (per radian turned, metre driven, second).
+    k_dth : float, default=0.02, rad / rad^(1/2); k_ds : float, default=0.01, m / m^(1/2);
+    k_dt_w : float, default=0.002, rad / s^(1/2)
+        Random-walk odometry noise added to the commands (per radian turned, metre driven, second); small
+        by default, so that the slip on the spot is what the estimators have to explain.
     bearing_sigma_rad : float, default=0.015
     camera_rate_hz : float, default=2.0
     fov_rad : float, default=0.55
@@ -79,9 +80,9 @@ class SpinStartScenario:
     drive_turn_scale: float = 1.0
     drive_speed_scale: float = 1.0
     speed_mps: float = 0.25
-    k_dth: float = 0.05
-    k_ds: float = 0.02
-    k_dt_w: float = 0.005
+    k_dth: float = 0.02
+    k_ds: float = 0.01
+    k_dt_w: float = 0.002
     bearing_sigma_rad: float = 0.015
     camera_rate_hz: float = 2.0
     fov_rad: float = 0.55
