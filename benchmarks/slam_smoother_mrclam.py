@@ -10,7 +10,9 @@ wall time of the whole run), and for the smoother the causal (online) ATE too. E
   (:mod:`visnav.slam.gtsam_reference`); its ``ate_online_m`` column is the iSAM2 pass before the batch
   refinement (a smoothed estimate, not a causal one).
 
-The same settings for every robot and dataset: bearings only (ranges ignored), barcode association,
+Per estimator, the mean over the tune robots (1-2) and over the test robots (3-5) of Dataset 6 (the
+protocol of docs/evaluation.md), then over all. The same settings for every robot and dataset: bearings
+only (ranges ignored), barcode association,
 commanded-velocity odometry, start at the ground-truth pose. Dataset 1 as stored here has no robot
 ground truth: its map is scored after an SE(2) fit to the surveyed landmarks, as stored and with
 subjects 11 and 17 exchanged (see ``benchmarks/slam_mrclam.py`` for why).
@@ -29,6 +31,9 @@ import numpy as np
 
 from visnav.datasets import dataset_dir
 from visnav.pipelines.runner import run_many
+
+#: The declared splits (docs/evaluation.md, "UTIAS MRCLAM"): constants are chosen on ``tune`` only.
+SPLITS = {"MRCLAM_Dataset6": {"tune": (1, 2), "test": (3, 4, 5)}}
 
 
 def one_run(task: dict) -> dict:
@@ -122,6 +127,18 @@ def main() -> None:
         for e in estimators:
             sel = [r for r in rows if r["dataset"] == d and r["estimator"] == e]
             if sel and "ate_rmse_m" in sel[0]:
+                for split, members in SPLITS.get(d, {}).items():  # docs/evaluation.md
+                    part = [r for r in sel if r["robot"] in members]
+                    if part:
+                        ate_part = [r["ate_rmse_m"] for r in part]
+                        names = ",".join(str(r["robot"]) for r in part)
+                        print(
+                            f"dataset={d} estimator={e} split={split} robots={names} "
+                            f"mean_ate_rmse_m={np.mean(ate_part):.3f} "
+                            f"max_ate_rmse_m={np.max(ate_part):.3f} "
+                            f"mean_ate_rmse_aligned_m={np.mean([r['ate_rmse_aligned_m'] for r in part]):.3f}",
+                            flush=True,
+                        )
                 ate = [r["ate_rmse_m"] for r in sel]
                 ratio = np.mean(ate) / np.mean([r["ate_rmse_odometry_m"] for r in sel])
                 keys = ["ate_rmse_aligned_m", "landmark_rmse_m", "ate_rmse_odometry_m", "realtime_factor"]

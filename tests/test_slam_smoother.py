@@ -448,6 +448,25 @@ def test_wrong_identities_among_the_first_bearings_do_not_place_the_landmark(pro
     assert err < 0.1
 
 
+def test_bearings_waiting_for_agreement_do_not_outlive_the_window(problem):
+    """A landmark whose first bearings disagree, then goes unseen for longer than the window: the waiting
+    bearings of marginalised keyframes are dropped, not added to a graph that no longer has their poses."""
+    ids, z = problem.ids.copy(), problem.z.copy()
+    lid = 14
+    seen = np.flatnonzero(ids == lid)
+    early = seen[problem.t[seen] < 20.0]
+    z[early[::2]] += 0.5  # every other early bearing a wrong reading: no three agree
+    late = seen[(problem.t[seen] >= 20.0) & (problem.t[seen] < 45.0)]
+    ids[late] = 99  # unseen from 20 s to 45 s (under another, never-agreeing id: gone)
+    z[late] = np.random.default_rng(1).uniform(-0.6, 0.6, late.size)
+    res = smoother(window_s=10.0).run(
+        problem.odometry, problem.t, ids, z, start_pose=problem.truth.poses[0], start_cov=START_COV
+    )
+    assert res.stats.n_rejected_init > 0
+    if lid in res.landmarks:
+        assert np.hypot(*(res.landmarks[lid].mean_xy - problem.landmarks[lid])) < 0.3
+
+
 def test_nan_bearing_is_a_counted_rejection(problem):
     z = problem.z.copy()
     z[[5, 50]] = np.nan

@@ -620,6 +620,9 @@ class BearingOnlySmoother:
                 continue
             buf = g.pending.setdefault(lid, [])
             buf.append((k, b))
+            fresh = [(kb, bb) for kb, bb in buf if kb >= g.n_first]  # not from marginalised keyframes
+            g.n_dropped += len(buf) - len(fresh)
+            buf[:] = fresh
             if len(buf) > self.init_consensus:
                 buf.pop(0)
                 g.n_dropped += 1
