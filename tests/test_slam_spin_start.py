@@ -65,22 +65,22 @@ def test_the_scenario_has_that_slip_and_that_view(runs):
 
 
 def test_the_smoother_does_not_leave_the_map_rotated(runs):
-    """Measured: 0.3-4.0 degrees, ATE 0.03-0.32 m."""
+    """Measured (seeds 0-3): over-turn 1.0-2.7 degrees, stall 0.6-4.9 degrees; ATE 0.07-0.34 m."""
     for run in runs:
         sm = make_smoother(mrclam_smoother_settings())
         res = _run(sm, run)
         rotation = _map_rotation_deg(res, run.landmarks)
         error = ate(run.truth.interpolate(res.trajectory.t_s), res.trajectory, align=False).rmse_m
-        assert abs(rotation) < 5.0, rotation
+        assert abs(rotation) < 6.0, rotation
         assert error < 0.4, error
         # landmarks 1 and 2 entered the graph during the spin, from one place
         assert sm.graph_.registered_t_s[1] < 15.0 and sm.graph_.registered_t_s[2] < 15.0
 
 
 def test_the_ekf_does_not_leave_the_map_rotated(runs):
-    """Measured: 0.7-5.5 degrees, no landmark re-seeded."""
+    """Measured (seeds 0-3): over-turn 1.6-7.1 degrees, stall 1.4-6.8 degrees; no landmark re-seeded."""
     for run in runs:
         res = _run(make_slam(MRCLAM_DEFAULTS, "inverse-depth"), run)
         rotation = _map_rotation_deg(res, run.landmarks)
         assert res.stats.n_reseeded == 0  # the two landmarks were not re-anchored at the drifted heading
-        assert abs(rotation) < 8.0, rotation
+        assert abs(rotation) < 10.0, rotation

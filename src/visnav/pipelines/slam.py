@@ -103,9 +103,10 @@ LIVING_ROOM_DEFAULTS: dict[str, Any] = {
 }
 MRCLAM_DEFAULTS: dict[str, Any] = {
     "bearing_sigma_rad": 0.035,
-    # chosen on the tune split (DS6 robots 1-2, docs/evaluation.md): no heading noise per metre (fitted
-    # 0.000), and a turn on the spot slips 0.17 rad per square-root radian more than a turn while driving
-    "motion": RateOdometryModel(k_ds=0.1, k_dth=0.1, k_dth_ds=0.0, k_dt_v=0.01, k_dt_w=0.02, k_dth_spot=0.17),
+    # chosen on the tune split (DS6 robots 1-2, docs/evaluation.md): the odometry's heading error over
+    # 30-60 s windows is consistent with these terms (mean NEES 0.8-1.1), and a turn on the spot slips
+    # 0.17 rad per square-root radian more than a turn while driving (1-s windows of robot 2)
+    "motion": RateOdometryModel(k_ds=0.1, k_dth=0.1, k_dth_ds=0.1, k_dt_v=0.01, k_dt_w=0.02, k_dth_spot=0.17),
     # MRCLAM sees landmarks up to ~9 m away: the particle ray must reach that far.
     # Every inverse-depth landmark counts as registered here (register_std_m None): with 35 mrad
     # bearings few MRCLAM landmarks get under the living room's 0.15 m, and the MRCLAM figures are the

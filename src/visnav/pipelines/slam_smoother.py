@@ -44,7 +44,6 @@ from visnav.pipelines.slam import (
 )
 from visnav.sensors import OdometryLog
 from visnav.slam.ekf_slam import SlamResult
-from visnav.slam.models import RateOdometryModel
 from visnav.slam.smoother import BearingOnlySmoother
 from visnav.trajectory import Trajectory
 
@@ -64,16 +63,9 @@ START_COV = np.diag([1e-6, 1e-6, 1e-6])  # the known start pose (1 mm, 1 mrad) d
 
 #: The smoother's own MRCLAM settings over ``MRCLAM_DEFAULTS`` (the EKF's), chosen on the tune split (DS6
 #: robots 1-2; docs/evaluation.md): the commands take effect 0.2 s late (the lag that minimises the
-#: turn-rate error against the ground truth), the odometry noise fitted to those robots' heading and
-#: distance errors over 1-5 s windows, and the bearing noise nearer the measured 0.012-0.019 rad rms (the
-#: EKF keeps 0.035 rad and no delay: both measured worse for it on robot 1, 2.7 m against 0.57 m).
-MRCLAM_SMOOTHER_DEFAULTS: dict[str, Any] = {
-    "command_delay_s": 0.2,
-    "bearing_sigma_rad": 0.02,
-    "motion": RateOdometryModel(
-        k_ds=0.07, k_dth=0.08, k_dth_ds=0.0, k_dt_v=0.01, k_dt_w=0.016, k_dth_spot=0.17
-    ),
-}
+#: turn-rate error against the ground truth on both robots). The EKF keeps no delay: measured worse for
+#: it on robot 1 (1.3-3.0 m against 0.57-0.65 m).
+MRCLAM_SMOOTHER_DEFAULTS: dict[str, Any] = {"command_delay_s": 0.2}
 
 
 def mrclam_smoother_settings() -> dict[str, Any]:
@@ -168,7 +160,7 @@ def mrclam_inputs(
 
     seq = load_mrclam(sequence_dir, robot)
     odo, meas = seq.odometry, seq.landmark_measurements
-    delay = float(MRCLAM_SMOOTHER_DEFAULTS["command_delay_s"])
+    delay = float(mrclam_smoother_settings()["command_delay_s"])
     if delay:
         odo = delayed_odometry(odo, delay)
     v_scale, w_scale = MRCLAM_DEFAULTS["odometry_scale"]  # one calibration for every robot and sequence
