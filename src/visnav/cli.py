@@ -18,7 +18,16 @@ from typing import Annotated
 import typer
 
 import visnav.commands
-from visnav.commands.common import OutOption, OverwriteOption, SeedOption, command_run, print_summary, stages
+from visnav.commands.common import (
+    LogOption,
+    OutOption,
+    OverwriteOption,
+    RerunOption,
+    SeedOption,
+    command_run,
+    print_summary,
+    stages,
+)
 
 # Help texts carry units in brackets ("[m]", "[s]"): rich markup would eat them, so it is off.
 app = typer.Typer(
@@ -66,6 +75,8 @@ def demo(
     seed: SeedOption = 0,
     out: OutOption = None,
     overwrite: OverwriteOption = False,
+    log: LogOption = None,
+    rerun: RerunOption = None,
     laps: Annotated[int, typer.Option(min=1, help="Laps of the living room (odometry section).")] = 3,
     sections: Annotated[
         str, typer.Option(help="'all' or a comma list of: odometry, slam, localize, teach, attend.")
@@ -77,7 +88,9 @@ def demo(
     chosen = parse_sections(sections)
     config = {"laps": laps, "sections": list(chosen)}
     with (
-        command_run(out, "demo", overwrite=overwrite, seed=seed, config=config) as folder,
+        command_run(
+            out, "demo", overwrite=overwrite, seed=seed, config=config, log=log, rerun=rerun
+        ) as folder,
         stages(total=5 + STAGES_PER_SECTION * len(chosen)) as on_stage,
     ):
         metrics = run_demo(folder, seed=seed, laps=laps, sections=chosen, on_stage=on_stage)
@@ -116,6 +129,8 @@ def odometry(
     seed: SeedOption = 0,
     out: OutOption = None,
     overwrite: OverwriteOption = False,
+    log: LogOption = None,
+    rerun: RerunOption = None,
 ) -> None:
     """Dead-reckon a recorded sequence's odometry and evaluate it against its ground truth."""
     from visnav.errors import ConfigError, require_dir
@@ -139,7 +154,7 @@ def odometry(
     report = Report(f"visnav odometry: MRCLAM {Path(folder_in).name}, robot {robot}")
     config = {"sequence": str(folder_in), "robot": robot}
     with (
-        command_run(out, name, overwrite=overwrite, seed=seed, config=config) as folder,
+        command_run(out, name, overwrite=overwrite, seed=seed, config=config, log=log, rerun=rerun) as folder,
         stages(total=3) as on_stage,
     ):
         result = run_dead_reckoning(
@@ -163,31 +178,6 @@ def odometry(
             "path length [m]": result.metrics["path_length_m"],
         },
     )
-
-
-@app.command()
-def evaluate(
-    reference: Annotated[Path, typer.Argument(help="Ground-truth trajectory, TUM format.")],
-    estimate: Annotated[Path, typer.Argument(help="Estimated trajectory, TUM format.")],
-    max_diff_s: Annotated[float, typer.Option(min=0.0, help="Time-stamp association tolerance [s].")] = 0.01,
-    seed: SeedOption = 0,
-    out: OutOption = None,
-    overwrite: OverwriteOption = False,
-) -> None:
-    """ATE and RPE of an estimated trajectory against a reference (evo's definitions)."""
-    from visnav.commands.common import check_out
-    from visnav.errors import require_file
-    from visnav.eval import read_tum, trajectory_metrics
-    from visnav.io import save_json
-
-    ref = read_tum(require_file(reference, "reference trajectory", "REFERENCE"))
-    est = read_tum(require_file(estimate, "estimated trajectory", "ESTIMATE"))
-    check_out(out, "evaluate", overwrite)
-    metrics = trajectory_metrics(ref, est, max_diff_s=max_diff_s)
-    config = {"reference": str(reference), "estimate": str(estimate), "max_diff_s": max_diff_s}
-    with command_run(out, "evaluate", overwrite=overwrite, seed=seed, config=config) as folder:
-        save_json(folder / "metrics.json", {**config, **metrics})
-    print_summary(folder, metrics)
 
 
 def _register_commands() -> None:
@@ -216,6 +206,9 @@ def main(argv: list[str] | None = None) -> None:
     click_error = _base_class(typer.BadParameter, "ClickException")
     debug = os.environ.get("VISNAV_DEBUG") == "1"
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)  # a killed run cleans up like Ctrl-C
+    import visnav.runs
+
+    visnav.runs.command_line = ["visnav", *(sys.argv[1:] if argv is None else argv)]
     try:
         result = app(args=argv, standalone_mode=False, prog_name="visnav")
     except VisnavError as exc:
