@@ -260,14 +260,13 @@ def test_visnav_smoother_and_gtsam_agree_on_one_problem(gtsam):
     start_cov = np.diag([1e-6, 1e-6, 1e-6])
     motion = RateOdometryModel(k_ds=0.05, k_dth=0.05, k_dth_ds=0.05, k_dt_v=0.01, k_dt_w=0.01)
     sm = BearingOnlySmoother(bearing_sigma_rad=0.01, motion=motion, loss="linear", window_s=None,
-                             sigma_log_rho=1e6, max_iterations=100, tolerance=1e-12)
+                             sigma_rho=1e6, max_iterations=100, tolerance=1e-12)
     t_odo = odo.t_s <= 30.0
     odo30 = OdometryLog(odo.t_s[t_odo], odo.v_mps[t_odo], odo.omega_radps[t_odo])
     res = sm.run(odo30, meas.t_s[keep], meas.subject[keep], meas.bearing_rad[keep],
                  start_pose=truth.poses[0], start_cov=start_cov)
     g, btw = sm.graph_, sm.between_
-    rho = np.exp(g.landmarks[:, 1])  # the smoother's variables are [phi, log rho]
-    points, _ = inverse_depth_points(g.lm_centre, np.column_stack([g.landmarks[:, 0], rho]))
+    points, _ = inverse_depth_points(g.lm_centre, g.landmarks)
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     graph.add(gtsam.PriorFactorPose2(X(0), gtsam.Pose2(*truth.poses[0]),
                                      gtsam.noiseModel.Gaussian.Covariance(start_cov)))

@@ -308,16 +308,14 @@ def test_smoother_beats_dead_reckoning_on_a_synthetic_loop(problem, solved):
 
 def test_covariances_are_the_blocks_of_the_inverse_information(problem):
     """Schur complement + block-tridiagonal recursion == the dense inverse of J^T J at the solution (batch);
-    landmark covariances carried from log inverse depth to the point by the Jacobian of the point."""
+    landmark covariances carried from inverse depth to the point by the Jacobian of the point."""
     sm = smoother(window_s=None)
     res = sm.run(problem.odometry, problem.t, problem.ids, problem.z,
                  start_pose=problem.truth.poses[0], start_cov=START_COV)
     g = sm.graph_
     H, n = _window_information(sm)
     cov = np.linalg.inv(H.toarray())
-    rho = np.exp(g.landmarks[:, 1])  # the variables are [phi, log rho]
-    _, J = inverse_depth_points(g.lm_centre, np.column_stack([g.landmarks[:, 0], rho]))
-    J[:, :, 1] *= rho[:, None]
+    _, J = inverse_depth_points(g.lm_centre, g.landmarks)
     for j, lid in enumerate(g.landmark_ids):
         s = 3 * n + 2 * j
         expect = J[j] @ cov[s : s + 2, s : s + 2] @ J[j].T
@@ -488,7 +486,7 @@ def test_nan_bearing_is_a_counted_rejection(problem):
         ({"bearing_sigma_rad": -1.0}, "bearing_sigma_rad"),
         ({"online_iterations": 1.5}, "online_iterations"),
         ({"window_s": -5.0}, "window_s"),
-        ({"sigma_log_rho": 0.0}, "sigma_log_rho"),
+        ({"sigma_rho": 0.0}, "sigma_rho"),
     ],
 )
 def test_bad_configuration_is_a_clear_error(kwargs, match):

@@ -13,7 +13,7 @@ time stamp) and landmark points ``l_j = [x, y]``. Minimise::
 
     |W_0 (X_0 - x_start)|^2 + sum_k |W_k (relative(X_k, X_k+1) - z_k)|^2
         + sum_i 2 rho((h(X_k(i), l_j(i)) - z_i) / sigma)
-        + sum_j ((log rho_j - log rho_init) / sigma_log_rho)^2
+        + sum_j ((1 / |l_j - p_a(j)| - rho_init) / sigma_rho)^2
 
 * the start prior (``start_cov``) fixes the gauge (the map frame), as the EKF's known start does;
 * odometry between-factors (:func:`visnav.slam.factors.odometry_between_factors`): the odometry
@@ -22,12 +22,10 @@ time stamp) and landmark points ``l_j = [x, y]``. Minimise::
 * bearing factors (:func:`visnav.slam.factors.bearing_error`): the paper's ``h`` (Eq. 8-10), its
   Jacobians (Eq. 15-17) and noise ``sigma`` (the ``R`` of Eq. 14), with a robust loss ``rho`` (Huber or
   Cauchy, threshold ``loss_scale`` sigmas) so a wrong identity cannot pull the map;
-* one depth prior per landmark: a landmark is held in inverse depth about the place it was first seen
-  from (Civera, Davison and Montiel, IEEE T-RO 2008, as the EKF's undelayed landmarks), as
-  ``l = [phi, log rho]`` (:func:`visnav.slam.factors.inverse_depth_bearing_error` with ``rho = exp``),
-  so it is always in front of that place, and ``log rho ~ N(log rho_init, sigma_log_rho^2)``. Without
-  the logarithm a weakly observed landmark can settle behind its first ray (``rho < 0``), where its
-  bearings are fitted by a mirrored point (MRCLAM Dataset 6 robot 3: two such landmarks wrecked the map).
+* one inverse-depth prior per landmark (:func:`visnav.slam.factors.inverse_depth_prior_error`): the
+  inverse of its distance from ``p_a``, the keyframe it was first seen from, is
+  ``N(rho_init, sigma_rho^2)``, the prior of the EKF's undelayed inverse-depth landmarks (Civera,
+  Davison and Montiel, IEEE T-RO 2008).
 
 Landmarks enter undelayed
 -------------------------
@@ -118,11 +116,6 @@ __all__ = [
 ]
 
 LOSSES = ("huber", "cauchy", "linear")
-
-
-def _rho_form(landmarks: FloatArray) -> FloatArray:
-    """``[phi, log rho]`` (L, 2) -> ``[phi, rho]``, the form of :mod:`visnav.slam.factors`."""
-    return np.column_stack([landmarks[:, 0], np.exp(np.clip(landmarks[:, 1], -20.0, 20.0))])
 
 
 def robust_weights(r: FloatArray, loss: str, scale: float) -> tuple[FloatArray, FloatArray]:
@@ -241,7 +234,7 @@ class _Graph:
     poses: FloatArray  # (N, 3) every keyframe; marginalised ones frozen where they left the window
     n_first: int
     n_active: int
-    landmarks: FloatArray  # (L, 2) [phi_rad, log(rho_per_m)] about lm_centre
+    landmarks: FloatArray  # (L, 2) [phi_rad, rho_per_m] about lm_centre
     landmark_ids: list[int]
     lm_centre: FloatArray  # (L, 2) where each landmark was first seen from (a constant), metres
     f_pose: IntArray  # (M,) window bearing factor -> node
@@ -301,9 +294,10 @@ class BearingOnlySmoother:
         Keyframes older than this before the newest are marginalised (fixed lag, bounded cost);
         ``None`` keeps all of them (batch). A loop closed later than this after the error it corrects
         is corrected only as far as the marginal prior, linear about where it was formed, allows.
-    rho_init, sigma_log_rho : float, default=0.25, 1.0
-        Depth prior of a landmark about the place of its first sighting: ``log rho`` normal about
-        ``log rho_init`` (1/m; 4 m) with this sigma: depths from 0.54 m to 30 m within two sigmas.
+    rho_init, sigma_rho : float, default=0.25, 1.0
+        Inverse-depth prior of a landmark about the place of its first sighting, 1/m: a 4 m guess that
+        allows anything from 0.45 m to infinity within two sigmas (wider than the EKF's 0.25, which
+        must also keep its linearisation honest; a smoother re-linearises).
     init_consensus : int, default=3
         Bearings of a new landmark that must agree (one point or one direction, within
         ``init_gate_sigmas`` sigmas) before it enters the graph: a guard against a wrong identity placing
@@ -312,7 +306,7 @@ class BearingOnlySmoother:
     register_relative_sigma : float, default=0.5
         A landmark counts as mapped (``registered``) when the largest standard deviation of its marginal
         is at most this fraction of its distance from the place of its first sighting: its bearings, not
-        the depth prior, then fix where it is (the prior alone gives ``sigma_log_rho`` = 1). The
+        the depth prior, then fix where it is (the prior alone gives ``sigma_rho / rho_init`` = 4). The
         others (seen from one place, or head-on) still constrain the poses.
     floor_sigmas : tuple of 3 floats, default=(1e-3, 1e-3, 1e-3)
         Added in quadrature to every between-factor (m, m, rad).
@@ -346,7 +340,7 @@ class BearingOnlySmoother:
         tolerance: float = 1e-6,
         window_s: float | None = 180.0,
         rho_init: float = 0.25,
-        sigma_log_rho: float = 1.0,
+        sigma_rho: float = 1.0,
         register_relative_sigma: float = 0.5,
         init_consensus: int = 3,
         init_gate_sigmas: float = 5.0,
@@ -363,7 +357,7 @@ class BearingOnlySmoother:
         self.tolerance = tolerance
         self.window_s = window_s
         self.rho_init = rho_init
-        self.sigma_log_rho = sigma_log_rho
+        self.sigma_rho = sigma_rho
         self.register_relative_sigma = register_relative_sigma
         self.init_consensus = init_consensus
         self.init_gate_sigmas = init_gate_sigmas
@@ -373,7 +367,7 @@ class BearingOnlySmoother:
     def _validate(self) -> None:
         for name in (
             "bearing_sigma_rad", "keyframe_dt_s", "loss_scale", "solve_every_s", "tolerance", "rho_init",
-            "sigma_log_rho", "register_relative_sigma", "init_gate_sigmas",
+            "sigma_rho", "register_relative_sigma", "init_gate_sigmas",
         ):
             check_positive(name, getattr(self, name))
         if self.window_s is not None:
@@ -537,8 +531,7 @@ class BearingOnlySmoother:
         f_pose, f_lm = (np.concatenate(a).astype(np.int64) if a else np.zeros(0, np.int64)
                         for a in (g.all_pose, g.all_lm))
         f_z = np.concatenate(g.all_z) if g.all_z else np.zeros(0)
-        lm = _rho_form(g.landmarks[f_lm])
-        err, _, _ = inverse_depth_bearing_error(g.poses[f_pose], g.lm_centre[f_lm], lm, f_z)
+        err, _, _ = inverse_depth_bearing_error(g.poses[f_pose], g.lm_centre[f_lm], g.landmarks[f_lm], f_z)
         r_final = err / self.bearing_sigma_rad
         outlier = np.abs(r_final) > 3.0
         stats.n_rejected_gate = int(np.count_nonzero(outlier))
@@ -553,15 +546,13 @@ class BearingOnlySmoother:
         """The map as points (``c + u(phi) / rho``, covariance ``J Sigma J^T``), ``registered`` per
         ``register_relative_sigma``; a landmark whose inverse depth is not positive (at infinity or
         behind its centre: bearings that never intersect) is reported 1 km out, unregistered."""
-        lm = _rho_form(g.landmarks)
-        rho = lm[:, 1]
-        points, J = inverse_depth_points(g.lm_centre, lm)
-        J[:, :, 1] *= rho[:, None]  # d point / d log rho
+        rho = np.maximum(g.landmarks[:, 1], 1e-3)
+        points, J = inverse_depth_points(g.lm_centre, np.column_stack([g.landmarks[:, 0], rho]))
         covs = np.einsum("lij,ljk,lmk->lim", J, lm_cov, J)
         out = {}
         for j, lid in enumerate(g.landmark_ids):
             std = math.sqrt(max(float(np.linalg.eigvalsh(covs[j])[-1]), 0.0))
-            registered = std <= self.register_relative_sigma / rho[j]
+            registered = bool(g.landmarks[j, 1] > 1e-3) and std <= self.register_relative_sigma / rho[j]
             out[lid] = LandmarkEstimate(
                 lid, points[j], covs[j], g.registered_t_s[lid], int(self._counts[j]), "point", registered
             )
@@ -640,7 +631,7 @@ class BearingOnlySmoother:
             k0, b0 = buf[0]
             slot[lid] = len(g.landmark_ids)
             g.landmark_ids.append(int(lid))
-            g.landmarks = np.vstack([g.landmarks, [[g.poses[k0, 2] + b0, math.log(self.rho_init)]]])
+            g.landmarks = np.vstack([g.landmarks, [[g.poses[k0, 2] + b0, self.rho_init]]])
             g.lm_centre = np.vstack([g.lm_centre, g.poses[k0, :2][None]])
             g.registered_t_s[int(lid)] = t_s
             for kb, bb in buf:
@@ -732,10 +723,9 @@ class BearingOnlySmoother:
             )
         if rows.bearing.size:
             node, lm = g.f_pose[rows.bearing] - off, g.f_lm[rows.bearing]
-            lm_rho = _rho_form(lms[lm])
-            z = g.f_z[rows.bearing]
-            eb, j_r, j_l = inverse_depth_bearing_error(poses[node], g.lm_centre[lm], lm_rho, z)
-            j_l[:, 1] *= lm_rho[:, 1]  # d / d log rho
+            eb, j_r, j_l = inverse_depth_bearing_error(
+                poses[node], g.lm_centre[lm], lms[lm], g.f_z[rows.bearing]
+            )
             r_z = eb / self.bearing_sigma_rad
             w, rho = robust_weights(r_z, self.loss, self.loss_scale)
             cost += float(np.sum(rho))
@@ -749,9 +739,9 @@ class BearingOnlySmoother:
         if rows.depth.size:
             j = rows.depth
             block(
-                (lms[j, 1] - math.log(self.rho_init)) / self.sigma_log_rho,
+                (lms[j, 1] - self.rho_init) / self.sigma_rho,
                 rows.lm_col[j] + 1,
-                np.full(j.size, 1.0 / self.sigma_log_rho),
+                np.full(j.size, 1.0 / self.sigma_rho),
             )
         r = np.concatenate(res) if res else np.zeros(0)
         cost += 0.5 * float(r @ r)
