@@ -22,6 +22,7 @@ The machine is shared: the ratios, measured side by side in one run, are what co
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import numpy as np
@@ -71,16 +72,26 @@ def living_room(laps: int, batch_every_s: float) -> None:
     from visnav.pipelines.slam import LIVING_ROOM_DEFAULTS, geometric_bearings
     from visnav.pipelines.slam_smoother import make_smoother
     from visnav.sim import run_living_room
+    from visnav.sim.living_room import LivingRoomScenario
 
-    sim = run_living_room(seed=0, laps=laps)
+    # the scenario stops at 30 minutes (max_duration_s 1800): lift that so the laps set the length
+    scenario = dataclasses.replace(LivingRoomScenario(), max_duration_s=4 * 3600.0)
+    sim = run_living_room(seed=0, laps=laps, scenario=scenario)
     stream = geometric_bearings(sim, camera_rate_hz=5.0, seed=0)
 
     def make(**kw):
         return make_smoother(LIVING_ROOM_DEFAULTS, **kw)
 
     compare(
-        f"living-room-{laps}-laps", sim.odometry, stream.t_s, stream.object_id, stream.bearing_rad,
-        sim.ground_truth.poses[0], sim.ground_truth, make, batch_every_s,
+        f"living-room-{laps}-laps",
+        sim.odometry,
+        stream.t_s,
+        stream.object_id,
+        stream.bearing_rad,
+        sim.ground_truth.poses[0],
+        sim.ground_truth,
+        make,
+        batch_every_s,
     )
 
 
@@ -93,8 +104,17 @@ def mrclam(robot: int, batch_every_s: float) -> None:
     def make(**kw):
         return make_smoother(mrclam_smoother_settings(), **kw)
 
-    compare(f"mrclam-ds6-robot{robot}", odo, meas.t_s, meas.subject, meas.bearing_rad, start, truth, make,
-            batch_every_s)
+    compare(
+        f"mrclam-ds6-robot{robot}",
+        odo,
+        meas.t_s,
+        meas.subject,
+        meas.bearing_rad,
+        start,
+        truth,
+        make,
+        batch_every_s,
+    )
 
 
 def main() -> None:
@@ -103,9 +123,12 @@ def main() -> None:
     ap.add_argument("--robots", default="1,2,3,4,5")
     ap.add_argument("--skip-room", action="store_true")
     ap.add_argument("--skip-mrclam", action="store_true")
-    ap.add_argument("--room-batch-solve-every-s", type=float, default=30.0,
-                    help="re-solve period of the batch comparison in the long room run (MRCLAM: 5 s, as the "
-                    "fixed lag)")
+    ap.add_argument(
+        "--room-batch-solve-every-s",
+        type=float,
+        default=30.0,
+        help="re-solve period of the batch comparison in the long room run (MRCLAM: 5 s, as the fixed lag)",
+    )
     args = ap.parse_args()
     if not args.skip_mrclam:
         for robot in (int(r) for r in args.robots.split(",")):

@@ -32,6 +32,7 @@ def gtsam():
         pytest.skip(message)
     return gtsam
 
+
 LANDMARKS = np.array([[5.0, 5.0], [-5.0, 4.0], [4.0, -5.0], [-4.0, -4.0], [0.0, 6.5], [6.5, 0.0]])
 
 
@@ -259,17 +260,33 @@ def test_visnav_smoother_and_gtsam_agree_on_one_problem(gtsam):
     keep = meas.t_s <= 30.0
     start_cov = np.diag([1e-6, 1e-6, 1e-6])
     motion = RateOdometryModel(k_ds=0.05, k_dth=0.05, k_dth_ds=0.05, k_dt_v=0.01, k_dt_w=0.01)
-    sm = BearingOnlySmoother(bearing_sigma_rad=0.01, motion=motion, loss="linear", window_s=None,
-                             sigma_rho=1e6, max_iterations=100, tolerance=1e-12)
+    sm = BearingOnlySmoother(
+        bearing_sigma_rad=0.01,
+        motion=motion,
+        loss="linear",
+        window_s=None,
+        sigma_rho=1e6,
+        max_iterations=100,
+        tolerance=1e-12,
+    )
     t_odo = odo.t_s <= 30.0
     odo30 = OdometryLog(odo.t_s[t_odo], odo.v_mps[t_odo], odo.omega_radps[t_odo])
-    res = sm.run(odo30, meas.t_s[keep], meas.subject[keep], meas.bearing_rad[keep],
-                 start_pose=truth.poses[0], start_cov=start_cov)
+    res = sm.run(
+        odo30,
+        meas.t_s[keep],
+        meas.subject[keep],
+        meas.bearing_rad[keep],
+        start_pose=truth.poses[0],
+        start_cov=start_cov,
+    )
     g, btw = sm.graph_, sm.between_
     points, _ = inverse_depth_points(g.lm_centre, g.landmarks)
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-    graph.add(gtsam.PriorFactorPose2(X(0), gtsam.Pose2(*truth.poses[0]),
-                                     gtsam.noiseModel.Gaussian.Covariance(start_cov)))
+    graph.add(
+        gtsam.PriorFactorPose2(
+            X(0), gtsam.Pose2(*truth.poses[0]), gtsam.noiseModel.Gaussian.Covariance(start_cov)
+        )
+    )
     for k in range(g.n_active):
         values.insert(X(k), gtsam.Pose2(*(g.poses[k] + [0.05, -0.05, 0.02])))  # start off the solution
         if k:

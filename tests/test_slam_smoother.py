@@ -81,8 +81,12 @@ def consistent_problem(seed: int, duration_s: float = 60.0) -> Problem:
     dt = 0.05
     t = np.arange(0.0, duration_s, dt)
     v, w = np.full(t.size, 0.4), 0.4 * np.sin(2 * np.pi * t / 30.0) + 0.15
-    noise = np.array([rng.multivariate_normal(np.zeros(2), MOTION.control_cov(np.array([a, b]), dt))
-                      for a, b in zip(v, w, strict=True)])
+    noise = np.array(
+        [
+            rng.multivariate_normal(np.zeros(2), MOTION.control_cov(np.array([a, b]), dt))
+            for a, b in zip(v, w, strict=True)
+        ]
+    )
     poses = np.zeros((t.size, 3))
     for i in range(1, t.size):
         poses[i] = arc_step(poses[i - 1], v[i - 1] * dt, w[i - 1] * dt)
@@ -310,8 +314,14 @@ def test_covariances_are_the_blocks_of_the_inverse_information(problem):
     """Schur complement + block-tridiagonal recursion == the dense inverse of J^T J at the solution (batch);
     landmark covariances carried from inverse depth to the point by the Jacobian of the point."""
     sm = smoother(window_s=None)
-    res = sm.run(problem.odometry, problem.t, problem.ids, problem.z,
-                 start_pose=problem.truth.poses[0], start_cov=START_COV)
+    res = sm.run(
+        problem.odometry,
+        problem.t,
+        problem.ids,
+        problem.z,
+        start_pose=problem.truth.poses[0],
+        start_cov=START_COV,
+    )
     g = sm.graph_
     H, n = _window_information(sm)
     cov = np.linalg.inv(H.toarray())
@@ -332,8 +342,9 @@ def consistent_runs():
     out = []
     for seed in range(4):
         p = consistent_problem(seed)
-        res = smoother(window_s=None).run(p.odometry, p.t, p.ids, p.z, start_pose=p.truth.poses[0],
-                                          start_cov=START_COV)
+        res = smoother(window_s=None).run(
+            p.odometry, p.t, p.ids, p.z, start_pose=p.truth.poses[0], start_cov=START_COV
+        )
         out.append((p, res))
     return out
 

@@ -44,16 +44,25 @@ def _map_rotation_deg(result, landmarks) -> float:
 
 def _run(estimator, run):
     return estimator.run(
-        run.odometry, run.obs_t_s, run.obs_ids, run.obs_bearing_rad,
-        start_pose=run.truth.poses[0], start_cov=START_COV, rng=np.random.default_rng(0),
+        run.odometry,
+        run.obs_t_s,
+        run.obs_ids,
+        run.obs_bearing_rad,
+        start_pose=run.truth.poses[0],
+        start_cov=START_COV,
+        rng=np.random.default_rng(0),
     )
 
 
 def test_the_scenario_has_that_slip_and_that_view(runs):
     for run in runs:
         dead = integrate_odometry(run.odometry, run.truth.poses[0])
-        drift = np.degrees(wrap_angle(dead.interpolate([run.spin_end_s]).poses[0, 2]
-                                      - run.truth.interpolate([run.spin_end_s]).poses[0, 2]))
+        drift = np.degrees(
+            wrap_angle(
+                dead.interpolate([run.spin_end_s]).poses[0, 2]
+                - run.truth.interpolate([run.spin_end_s]).poses[0, 2]
+            )
+        )
         assert abs(drift) > 30.0
         near = run.obs_ids <= 2
         t_near = run.obs_t_s[near]

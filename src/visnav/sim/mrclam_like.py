@@ -90,8 +90,19 @@ class SpinStartScenario:
     dt_s: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("spin_s", "spin_turn_rad", "spin_turn_scale", "drive_turn_scale", "drive_speed_scale",
-                     "speed_mps", "bearing_sigma_rad", "camera_rate_hz", "fov_rad", "max_range_m", "dt_s"):
+        for name in (
+            "spin_s",
+            "spin_turn_rad",
+            "spin_turn_scale",
+            "drive_turn_scale",
+            "drive_speed_scale",
+            "speed_mps",
+            "bearing_sigma_rad",
+            "camera_rate_hz",
+            "fov_rad",
+            "max_range_m",
+            "dt_s",
+        ):
             check_positive(name, getattr(self, name))
         for name in ("stall_s", "k_dth", "k_ds", "k_dt_w"):
             check_non_negative(name, getattr(self, name))

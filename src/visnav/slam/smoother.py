@@ -366,8 +366,15 @@ class BearingOnlySmoother:
 
     def _validate(self) -> None:
         for name in (
-            "bearing_sigma_rad", "keyframe_dt_s", "loss_scale", "solve_every_s", "tolerance", "rho_init",
-            "sigma_rho", "register_relative_sigma", "init_gate_sigmas",
+            "bearing_sigma_rad",
+            "keyframe_dt_s",
+            "loss_scale",
+            "solve_every_s",
+            "tolerance",
+            "rho_init",
+            "sigma_rho",
+            "register_relative_sigma",
+            "init_gate_sigmas",
         ):
             check_positive(name, getattr(self, name))
         if self.window_s is not None:
@@ -435,9 +442,15 @@ class BearingOnlySmoother:
         self._t_nodes = t_nodes
 
         g = _Graph(
-            poses=np.zeros((t_nodes.size, 3)), n_first=0, n_active=1, landmarks=np.zeros((0, 2)),
-            landmark_ids=[], lm_centre=np.zeros((0, 2)),
-            f_pose=np.zeros(0, np.int64), f_lm=np.zeros(0, np.int64), f_z=np.zeros(0),
+            poses=np.zeros((t_nodes.size, 3)),
+            n_first=0,
+            n_active=1,
+            landmarks=np.zeros((0, 2)),
+            landmark_ids=[],
+            lm_centre=np.zeros((0, 2)),
+            f_pose=np.zeros(0, np.int64),
+            f_lm=np.zeros(0, np.int64),
+            f_z=np.zeros(0),
         )
         g.poses[0] = start
         online = np.zeros_like(g.poses)
@@ -457,8 +470,9 @@ class BearingOnlySmoother:
             self._append_nodes(g, btw, n_new)
             causal[n_recorded:n_new] = g.poses[n_recorded:n_new]  # what the robot knows before the solve
             n_obs = int(np.searchsorted(t_obs, t_chunk, side="right"))
-            self._add_bearings(g, node_of[obs_done:n_obs], ids[obs_done:n_obs], bearings[obs_done:n_obs],
-                               float(t_chunk))
+            self._add_bearings(
+                g, node_of[obs_done:n_obs], ids[obs_done:n_obs], bearings[obs_done:n_obs], float(t_chunk)
+            )
             obs_done = n_obs
             self._optimise(g, btw, self.online_iterations, converge=True)
             online[n_recorded : g.n_active] = g.poses[n_recorded : g.n_active]
@@ -528,8 +542,9 @@ class BearingOnlySmoother:
 
     def _fill_stats(self, stats: SlamStats, g: _Graph) -> None:
         """Bearing counts from every factor ever added, residuals at the final estimate."""
-        f_pose, f_lm = (np.concatenate(a).astype(np.int64) if a else np.zeros(0, np.int64)
-                        for a in (g.all_pose, g.all_lm))
+        f_pose, f_lm = (
+            np.concatenate(a).astype(np.int64) if a else np.zeros(0, np.int64) for a in (g.all_pose, g.all_lm)
+        )
         f_z = np.concatenate(g.all_z) if g.all_z else np.zeros(0)
         err, _, _ = inverse_depth_bearing_error(g.poses[f_pose], g.lm_centre[f_lm], g.landmarks[f_lm], f_z)
         r_final = err / self.bearing_sigma_rad
@@ -560,7 +575,10 @@ class BearingOnlySmoother:
 
     @staticmethod
     def _at_odometry_times(
-        odometry: OdometryLog, t_nodes: FloatArray, btw: BetweenFactors, node_poses: FloatArray,
+        odometry: OdometryLog,
+        t_nodes: FloatArray,
+        btw: BetweenFactors,
+        node_poses: FloatArray,
         node_cov: FloatArray | None,
     ) -> tuple[Trajectory, FloatArray]:
         """Keyframe poses composed with the odometry to every odometry stamp; covariances transported
@@ -675,15 +693,26 @@ class BearingOnlySmoother:
         n = g.n_active - g.n_first
         n_lm = len(g.landmark_ids)
         return _Rows(
-            offset=g.n_first, n_pose=n, lm_col=3 * n + 2 * np.arange(n_lm), n_cols=3 * n + 2 * n_lm,
-            start=g.n_first == 0, prior=g.prior is not None,
-            between=np.arange(g.n_first, g.n_active - 1), bearing=np.arange(g.f_z.size),
+            offset=g.n_first,
+            n_pose=n,
+            lm_col=3 * n + 2 * np.arange(n_lm),
+            n_cols=3 * n + 2 * n_lm,
+            start=g.n_first == 0,
+            prior=g.prior is not None,
+            between=np.arange(g.n_first, g.n_active - 1),
+            bearing=np.arange(g.f_z.size),
             depth=np.arange(n_lm),
         )
 
     def _linearise(
-        self, poses: FloatArray, lms: FloatArray, g: _Graph, btw: BetweenFactors, rows: _Rows,
-        *, jacobian: bool = True,
+        self,
+        poses: FloatArray,
+        lms: FloatArray,
+        g: _Graph,
+        btw: BetweenFactors,
+        rows: _Rows,
+        *,
+        jacobian: bool = True,
     ) -> tuple[sp.csr_matrix | None, FloatArray, float]:
         """Whitened, robust-weighted residuals ``r`` and sparse Jacobian ``J`` of the factors in ``rows``,
         and the cost (robust loss on the bearings). ``poses`` are the pose variables ``rows.offset...``.
@@ -819,8 +848,14 @@ class BearingOnlySmoother:
         lm_col = np.full(len(g.landmark_ids), -1, np.int64)
         lm_col[lm] = 3 * (m + 1) + 2 * np.arange(lm.size)
         rows = _Rows(
-            offset=first, n_pose=m + 1, lm_col=lm_col, n_cols=n_cols, start=first == 0,
-            prior=g.prior is not None, between=np.arange(first, stop), bearing=bearing,
+            offset=first,
+            n_pose=m + 1,
+            lm_col=lm_col,
+            n_cols=n_cols,
+            start=first == 0,
+            prior=g.prior is not None,
+            between=np.arange(first, stop),
+            bearing=bearing,
             depth=np.zeros(0, np.int64),
         )
         poses = g.poses[first : stop + 1]
