@@ -16,7 +16,8 @@ online re-solve time (the smoother has no per-bearing update) and ``realtime_fac
 duration over the wall time of the whole run.
 
 Settings per source, never per sequence: the bearing noise and the odometry noise model are the EKF's
-(``MRCLAM_DEFAULTS`` / ``LIVING_ROOM_DEFAULTS``); the smoother's own defaults hold for every source.
+(``MRCLAM_DEFAULTS`` / ``LIVING_ROOM_DEFAULTS``), for MRCLAM overridden by ``MRCLAM_SMOOTHER_DEFAULTS``
+(chosen on the tune split); the smoother's own defaults hold for every source.
 """
 
 from __future__ import annotations
@@ -47,7 +48,10 @@ from visnav.slam.smoother import BearingOnlySmoother
 from visnav.trajectory import Trajectory
 
 __all__ = [
+    "MRCLAM_SMOOTHER_DEFAULTS",
     "make_smoother",
+    "mrclam_smoother_settings",
+    "mrclam_inputs",
     "run_living_room_smoother",
     "run_mrclam_smoother",
     "smooth_log",
@@ -56,6 +60,17 @@ __all__ = [
 ]
 
 START_COV = np.diag([1e-6, 1e-6, 1e-6])  # the known start pose (1 mm, 1 mrad) defines the map frame
+
+#: The smoother's own MRCLAM settings over ``MRCLAM_DEFAULTS`` (the EKF's), chosen on the tune split (DS6
+#: robots 1-2; docs/evaluation.md): the commands take effect 0.2 s late (the lag that minimises the
+#: turn-rate error against the ground truth on both robots). The EKF keeps no delay: measured worse for
+#: it on robot 1 (1.3-3.0 m against 0.57-0.65 m).
+MRCLAM_SMOOTHER_DEFAULTS: dict[str, Any] = {"command_delay_s": 0.2}
+
+
+def mrclam_smoother_settings() -> dict[str, Any]:
+    """``MRCLAM_DEFAULTS`` with the smoother's own MRCLAM settings on top (for :func:`make_smoother`)."""
+    return {**MRCLAM_DEFAULTS, **MRCLAM_SMOOTHER_DEFAULTS}
 
 
 def make_smoother(source_defaults: dict[str, Any], **overrides: Any) -> BearingOnlySmoother:
@@ -133,6 +148,33 @@ def _clip_to(result: SlamResult, truth: Trajectory) -> SlamResult:
     )
 
 
+def mrclam_inputs(
+    sequence_dir: Path, robot: int, *, max_time_s: float | None = None
+) -> tuple[OdometryLog, Any, np.ndarray, Trajectory | None, dict[int, Any]]:
+    """What the robot side gets from one MRCLAM robot, as the EKF job prepares it: the commanded odometry
+    (delayed by ``command_delay_s`` of ``MRCLAM_SMOOTHER_DEFAULTS``, scaled by ``odometry_scale`` of
+    ``MRCLAM_DEFAULTS``), the landmark
+    bearings, and the start pose; plus, for evaluation, the ground truth (``None`` without one) and the
+    surveyed landmarks."""
+    from visnav.datasets import load_mrclam
+
+    seq = load_mrclam(sequence_dir, robot)
+    odo, meas = seq.odometry, seq.landmark_measurements
+    delay = float(mrclam_smoother_settings()["command_delay_s"])
+    if delay:
+        odo = delayed_odometry(odo, delay)
+    v_scale, w_scale = MRCLAM_DEFAULTS["odometry_scale"]  # one calibration for every robot and sequence
+    if (v_scale, w_scale) != (1.0, 1.0):
+        odo = OdometryLog(odo.t_s, v_scale * odo.v_mps, w_scale * odo.omega_radps)
+    if max_time_s is not None:
+        keep = odo.t_s <= odo.t_s[0] + max_time_s
+        odo = OdometryLog(odo.t_s[keep], odo.v_mps[keep], odo.omega_radps[keep])
+        meas = meas.select(meas.t_s <= odo.t_s[-1])
+    gt = seq.ground_truth
+    start = gt.interpolate([odo.t_s[0]]).poses[0] if gt is not None else np.zeros(3)
+    return odo, meas, start, gt, seq.landmarks
+
+
 def smoother_on_mrclam(
     sequence_dir: Path,
     robot: int,
@@ -143,30 +185,18 @@ def smoother_on_mrclam(
 ) -> SlamRun:
     """The smoother on one MRCLAM robot (bearings only, barcode association, commanded odometry, start at
     the ground-truth pose as :func:`visnav.pipelines.slam.slam_on_mrclam` does); no files."""
-    from visnav.datasets import load_mrclam
-
     on_stage(f"loading MRCLAM robot {robot}")
-    seq = load_mrclam(sequence_dir, robot)
-    odo, meas = seq.odometry, seq.landmark_measurements
-    delay = float(MRCLAM_DEFAULTS["command_delay_s"])
-    if delay:
-        odo = delayed_odometry(odo, delay)
-    if max_time_s is not None:
-        keep = odo.t_s <= odo.t_s[0] + max_time_s
-        odo = OdometryLog(odo.t_s[keep], odo.v_mps[keep], odo.omega_radps[keep])
-        meas = meas.select(meas.t_s <= odo.t_s[-1])
-    gt = seq.ground_truth
-    start = gt.interpolate([odo.t_s[0]]).poses[0] if gt is not None else np.zeros(3)
+    odo, meas, start, gt, landmarks = mrclam_inputs(sequence_dir, robot, max_time_s=max_time_s)
     on_stage("bearing-only smoothing")
-    smoother = make_smoother(MRCLAM_DEFAULTS, **(smoother_options or {}))
+    smoother = make_smoother(mrclam_smoother_settings(), **(smoother_options or {}))
     run = smooth_log(
         smoother, odo, meas.t_s, meas.subject, meas.bearing_rad, start,
-        truth=seq.ground_truth, landmarks_true=seq.landmarks,
+        truth=gt, landmarks_true=landmarks,
     )
     run.metrics["sequence"] = {
         "folder": str(sequence_dir),
         "robot": robot,
-        "has_ground_truth": seq.ground_truth is not None,
+        "has_ground_truth": gt is not None,
         "n_bearings": len(meas),
         "duration_s": float(odo.t_s[-1] - odo.t_s[0]),
     }
