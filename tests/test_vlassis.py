@@ -102,3 +102,52 @@ def test_errors():
         KernelRiskProjection().fit(np.ones((10, 3)), np.zeros(4))
     with pytest.raises(ConfigError, match="not fitted"):
         KernelRiskProjection().transform(X)
+
+
+def test_state_gradient_matches_finite_differences(rng):
+    """dR/dS (the block gradients of the joint fit are Z_i^T of its columns) by central differences."""
+    from visnav.attention.vlassis import _risk_grad_states, _same
+
+    S = rng.standard_normal((30, 4))
+    y = rng.integers(0, 3, 30)
+    risk, dS = _risk_grad_states(S, _same(y), 0.8)
+    for u, j in ((0, 0), (7, 3), (29, 1)):
+        e = np.zeros_like(S)
+        e[u, j] = 1e-6
+        fd = (_risk_grad_states(S + e, _same(y), 0.8)[0] - _risk_grad_states(S - e, _same(y), 0.8)[0]) / 2e-6
+        assert fd == pytest.approx(dS[u, j], rel=1e-4, abs=1e-9)
+    assert risk == pytest.approx(kernel_risk(np.eye(4), S, y, 0.8))
+
+
+def test_joint_fit_lowers_the_product_state_risk(rng):
+    """Two blocks that each see half of the class: the joint fit starts from the independent fits
+    and lowers the risk of the product state, every block staying orthonormal."""
+    from scipy.linalg import block_diag
+
+    from visnav.attention.vlassis import JointKernelRiskProjection, scott_bandwidth
+
+    n = 160
+    y = rng.integers(0, 4, n)
+    X1 = rng.standard_normal((n, 5))
+    X2 = rng.standard_normal((n, 5))
+    X1[:, 0] += 1.5 * (y % 2)  # block 1 sees the low bit
+    X2[:, 0] += 1.5 * (y // 2)  # block 2 the high bit
+    X1[:, 1] += 1.0 * (y // 2)  # and block 1 a weaker view of the high bit
+    joint = JointKernelRiskProjection(1, max_iter=30, independent_iter=30, random_state=0).fit([X1, X2], y)
+    assert joint.risk_ <= joint.risk_history_[0]
+    assert all(b <= a + 1e-12 for a, b in zip(joint.risk_history_, joint.risk_history_[1:], strict=False))
+    Ws = [
+        np.linalg.lstsq(f.whitening_, c, rcond=None)[0]
+        for f, c in zip(joint.independent_, joint.components_, strict=True)
+    ]
+    for W in Ws:
+        assert np.allclose(W.T @ W, np.eye(1), atol=1e-8)
+    # the final risk is that of the block-diagonal map on the whitened inputs
+    Z = np.hstack([(X - f.mean_) @ f.whitening_ for X, f in zip([X1, X2], joint.independent_, strict=True)])
+    h = scott_bandwidth(n, 2)
+    assert joint.bandwidth_ == pytest.approx(h)
+    assert kernel_risk(block_diag(*Ws), Z, y, h) == pytest.approx(joint.risk_, abs=1e-9)
+    s1, s2 = joint.transform([X1, X2])
+    assert s1.shape == (n, 1) and s2.shape == (n, 1)
+    with pytest.raises(ConfigError, match="blocks"):
+        joint.transform([X1])

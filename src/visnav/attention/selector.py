@@ -1,58 +1,64 @@
-"""The attention model (state learning + segmentation) and the online selection loop of the paper.
+"""The online selection loop of the paper, and the fixed or random extractor sets it is compared with.
 
-Seed 000, third paper, "State learning" and "Feature Extractor Selection":
+Seed 000, third paper, "Feature Extractor Selection": at every step the robot
 
-* :class:`AttentionLearner` learns, for each extractor ``F_i``, a mapping matrix ``W_i`` (substate
-  ``s_i = W_i^T vec(I_c)``) by minimising the kernel-smoothed risk (Eq. 1,
-  :mod:`visnav.attention.vlassis`), then divides the instances ``U`` into temporally ordered subsets
-  ``U_j`` by ISODATA on ``c^u = (s^u, a^u, t^u / L)`` (:mod:`visnav.attention.isodata`). The result
-  is an :class:`AttentionModel` (plain arrays; :meth:`AttentionModel.save` / :meth:`AttentionModel.load`).
-* :class:`AttentionSelector` runs the online loop at every step:
+1. selects the instance set ``C_U`` from the last ``h`` observed substates: ``U_j`` counts a past
+   state when some instance of ``U_j`` lies within ``support_radius`` kernel bandwidths (root mean
+   square per dimension) of it (the paper's ``P_{U_j}(S_o) > 0``); every ``U_j`` counted more than
+   ``count_threshold`` times is added with its temporal neighbour ``U_{j+1}``; none: ``C_U = U``;
+2. computes ``H_C(A | S_o) = -sum_a P_C(a | S_o) log P_C(a | S_o)`` (Eq. 2);
+3. while it is at or above ``entropy_threshold`` (``H_th``) and extractors remain, evaluates the
+   extractor with the least *expected* entropy ``E_s[H_C(A | S_o, s)]`` (the expectation over ``s``
+   taken with the instances' posterior weights given ``S_o``, computed from the supervised data
+   only, before the extractor is run); when all are used and ``C_U != U``, starts again with
+   ``C_U = U`` (the extractors already run are not run again). To keep this cheap (our choice):
+   with nothing observed the expected entropies depend on ``C_U`` only; they are computed once
+   per subset ``U_j`` and mixed by size for a ``C_U`` of several subsets; after the first pick
+   they are computed for a ``shortlist`` of the remaining extractors, those best on ``C_U``;
+   optionally (``gain_threshold``) the loop also stops when no extractor is expected to lower
+   the entropy by that much;
+4. acts with ``argmax_a P_C(a | S_o)``.
 
-  1. select the instance set ``C_U`` from the last ``h`` observed substates: ``U_j`` counts a past
-     state when some instance of ``U_j`` lies within ``support_radius`` kernel bandwidths (per
-     dimension) of it (the paper's ``P_{U_j}(S_o) > 0``); every ``U_j`` counted more than
-     ``count_threshold`` times is added with its temporal neighbour ``U_{j+1}``; none: ``C_U = U``;
-  2. compute ``H_C(A | S_o) = -sum_a P_C(a | S_o) log P_C(a | S_o)`` (Eq. 2);
-  3. while it is above ``entropy_threshold`` and extractors remain, evaluate the extractor with the
-     least *expected* entropy ``E_s[H_C(A | S_o, s)]`` (the expectation over ``s`` taken with the
-     instances' posterior weights given ``S_o``; computed from the supervised data only, before the
-     extractor is run); when all are used and ``C_U != U``, start again with ``C_U = U``;
-  4. act with ``argmax_a P_C(a | S_o)``.
+Extractors are run lazily: only those chosen are computed, each timed (``StepResult.extractor_s``),
+and the whole decision is timed too (``StepResult.step_s``), so that the saving is measured, not
+assumed.
 
 ``P_C(a | S_o)`` is the Parzen posterior on ``C_U`` with the product of the extractors' Gaussian
-kernels, ``K_u = prod_i exp(-|s_i - s_i^u|^2 / 2 h_i^2)`` (bandwidths widened by Scott's rule for
-the joint dimension), each taken relative to the nearest instance's ``K``, plus ``prior_weight``
-pseudo-instances distributed as the actions of ``C_U``: a decision resting on one or two
-instances, or on neighbours that disagree, keeps a high entropy, so more extractors are looked at.
+kernels ``K_u = prod_i exp(-|s_i - s_i^u|^2 / 2 (c h_i)^2)``, the bandwidths widened by Scott's
+factor ``c`` for the joint dimension. Its confidence is tempered by the support it rests on (our
+choice, not the paper's): with normalised weights ``w_u`` the effective number of instances is
+``n_eff = 1 / sum w_u^2`` and ``P = (n_eff P_kernel + alpha P_prior) / (n_eff + alpha)``, where
+``P_prior`` is the action distribution of ``C_U`` and ``alpha = prior_weight``. A decision resting on
+one or two instances keeps a high entropy, so more extractors are looked at.
 
-Baselines (``mode``): ``"all"`` evaluates every extractor on all of ``U``; ``"single"`` the one
-extractor with the largest information gain; ``"random"`` the loop above with a random choice in
-step 3 instead of the least expected entropy.
+Modes (``mode``):
+
+* ``"select"``: the loop above;
+* ``"all"``: every extractor, posterior on all of ``U``;
+* ``"subset"``: a fixed set of extractors (``subset``; one of them: the single best extractor; the
+  greedy choice of :func:`visnav.attention.baselines.greedy_subsets`), posterior on ``U``;
+* ``"random"``: each step a random set of ``floor(m)`` or ``ceil(m)`` extractors with mean
+  ``m = random_size``, with the loop's instance sets ``C_U`` (the criterion replaced by chance).
 """
 
 from __future__ import annotations
 
-import io as _io
-import json
+import time
 from collections import deque
-from collections.abc import Sequence
-from dataclasses import dataclass, field
-from pathlib import Path
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from visnav.attention.extractors import FeatureExtractor, check_images, information_gain
-from visnav.attention.isodata import Isodata, TemporalSegmentation, segment_instances
-from visnav.attention.vlassis import KernelRiskProjection
-from visnav.errors import ConfigError, DataFormatError, DataNotFoundError
-from visnav.io import atomic_write
+from visnav.attention.extractors import check_images
+from visnav.attention.model import AttentionModel
+from visnav.errors import ConfigError
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-__all__ = ["AttentionLearner", "AttentionModel", "AttentionSelector", "StepResult", "entropy"]
+__all__ = ["AttentionSelector", "StepResult", "entropy"]
 
 _EPS = 1e-12
 
@@ -63,215 +69,9 @@ def entropy(p: FloatArray) -> float:
     return float(-np.sum(p * np.log(np.maximum(p, _EPS))))
 
 
-@dataclass
-class AttentionModel:
-    """What the robot has learnt: extractors, mapping matrices, supervised substates, subsets.
-
-    Attributes
-    ----------
-    extractors : list of FeatureExtractor (n)
-    means, components : lists of (D_i,) and (D_i, d_i)
-        ``s_i = (vec(I_c) - means[i]) @ components[i]``.
-    bandwidths : ndarray of shape (n,)
-        Kernel bandwidth of each substate space.
-    states : list of ndarray (N, d_i)
-        Substates of the supervised instances.
-    actions : ndarray of shape (N,)
-    subsets : ndarray of shape (N,)
-        Temporal subset index of each instance (0 .. n_subsets - 1, in temporal order).
-    n_actions : int
-    info_gain : ndarray of shape (n,)
-        ``I(s_i; A)`` on the training data [nats].
-    """
-
-    extractors: list[FeatureExtractor]
-    means: list[FloatArray]
-    components: list[FloatArray]
-    bandwidths: FloatArray
-    states: list[FloatArray]
-    actions: IntArray
-    subsets: IntArray
-    n_actions: int
-    info_gain: FloatArray
-    image_shape: tuple[int, int] = (240, 320)
-
-    @property
-    def n_extractors(self) -> int:
-        return len(self.extractors)
-
-    @property
-    def n_subsets(self) -> int:
-        return int(self.subsets.max()) + 1
-
-    def substate(self, i: int, image: NDArray[np.uint8]) -> FloatArray:
-        """Run extractor ``i`` on one image (H, W) and map it: ``s_i``, shape (d_i,)."""
-        return (self.extractors[i].compress(image) - self.means[i]) @ self.components[i]
-
-    def save(self, path: str | Path) -> Path:
-        """Write the model as one ``.npz`` (atomically); the extractors are stored as JSON inside."""
-        arrays: dict[str, NDArray] = {
-            "meta": np.array(
-                json.dumps(
-                    {
-                        "extractors": [f.to_dict() for f in self.extractors],
-                        "n_actions": self.n_actions,
-                        "image_shape": list(self.image_shape),
-                        "format": "visnav-attention-1",
-                    }
-                )
-            ),
-            "bandwidths": self.bandwidths,
-            "actions": self.actions,
-            "subsets": self.subsets,
-            "info_gain": self.info_gain,
-        }
-        for i in range(self.n_extractors):
-            arrays[f"mean_{i}"] = self.means[i]
-            arrays[f"components_{i}"] = self.components[i]
-            arrays[f"states_{i}"] = self.states[i]
-
-        def write(tmp: Path) -> None:
-            buf = _io.BytesIO()
-            np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
-            tmp.write_bytes(buf.getvalue())
-
-        return atomic_write(path, write)
-
-    @classmethod
-    def load(cls, path: str | Path) -> AttentionModel:
-        path = Path(path)
-        if not path.is_file():
-            raise DataNotFoundError(f"attention model {path} does not exist (run `visnav attend train`)")
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                meta = json.loads(str(z["meta"]))
-                if meta.get("format") != "visnav-attention-1":
-                    raise DataFormatError(path, f"unknown model format {meta.get('format')!r}")
-                n = len(meta["extractors"])
-                return cls(
-                    extractors=[FeatureExtractor.from_dict(d) for d in meta["extractors"]],
-                    means=[z[f"mean_{i}"] for i in range(n)],
-                    components=[z[f"components_{i}"] for i in range(n)],
-                    bandwidths=z["bandwidths"],
-                    states=[z[f"states_{i}"] for i in range(n)],
-                    actions=z["actions"],
-                    subsets=z["subsets"],
-                    n_actions=int(meta["n_actions"]),
-                    info_gain=z["info_gain"],
-                    image_shape=tuple(meta["image_shape"]),
-                )
-        except (KeyError, ValueError, OSError) as exc:
-            raise DataFormatError(path, f"not a visnav attention model: {exc}") from exc
-
-
-class AttentionLearner:
-    """Learns an :class:`AttentionModel` from supervised episodes (module docstring).
-
-    Parameters
-    ----------
-    extractors : sequence of FeatureExtractor
-    n_actions : int, default=4
-    n_components : int, default=2
-        Dimension ``d_i`` of every substate.
-    max_samples : int, default=1200
-        Instances used to fit each ``W_i`` (the risk is O(N^2)); all instances are kept as data.
-    max_iter : int, default=60
-    isodata : Isodata or None
-        The clusterer of ``c^u`` (default ``Isodata(n_clusters=8, min_samples=max(10, N // 60))``).
-    random_state : int, default=0
-    """
-
-    def __init__(
-        self,
-        extractors: Sequence[FeatureExtractor],
-        *,
-        n_actions: int = 4,
-        n_components: int = 2,
-        max_samples: int = 1200,
-        max_iter: int = 60,
-        isodata: Isodata | None = None,
-        random_state: int = 0,
-    ) -> None:
-        self.extractors = list(extractors)
-        self.n_actions = n_actions
-        self.n_components = n_components
-        self.max_samples = max_samples
-        self.max_iter = max_iter
-        self.isodata = isodata
-        self.random_state = random_state
-
-    def fit(self, episodes: Sequence[tuple[NDArray[np.uint8], IntArray]]) -> AttentionModel:
-        """``episodes``: ``(images (T, 240, 320) uint8, actions (T,))`` pairs, each a successful run."""
-        if not self.extractors:
-            raise ConfigError("no feature extractors given")
-        if len(episodes) == 0:
-            raise ConfigError("no supervised episodes given")
-        imgs, acts, times = [], [], []
-        for k, (images, actions) in enumerate(episodes):
-            a = np.asarray(actions, dtype=np.int64).reshape(-1)
-            if a.shape[0] == 0:
-                raise ConfigError(f"episode {k} is empty (0 instances)")
-            im = check_images(images)
-            if im.shape[0] != a.shape[0]:
-                raise ConfigError(f"episode {k}: {im.shape[0]} images but {a.shape[0]} actions")
-            if a.min() < 0 or a.max() >= self.n_actions:
-                raise ConfigError(
-                    f"episode {k}: actions must be in [0, {self.n_actions}), got {a.min()}..{a.max()}"
-                )
-            imgs.append(im)
-            acts.append(a)
-            times.append(np.arange(len(a)) / max(len(a) - 1, 1))
-        actions = np.concatenate(acts)
-        if len(np.unique(actions)) < 2:
-            raise ConfigError(
-                f"the supervised data has a single action ({int(actions[0])}): "
-                "nothing for the state to inform"
-            )
-        images = np.concatenate(imgs)
-        means, comps, bws, states, gains = [], [], [], [], []
-        for i, f in enumerate(self.extractors):
-            X = f.transform(images)
-            proj = KernelRiskProjection(
-                self.n_components,
-                max_iter=self.max_iter,
-                max_samples=self.max_samples,
-                random_state=self.random_state + i,
-            ).fit(X, actions)
-            s = proj.transform(X)
-            means.append(proj.mean_)
-            comps.append(proj.components_)
-            bws.append(proj.bandwidth_)
-            states.append(s)
-            gains.append(_subsampled_gain(s, actions, proj.bandwidth_, self.max_samples, self.random_state))
-        clusterer = self.isodata or Isodata(
-            n_clusters=8, min_samples=max(10, len(actions) // 60), random_state=self.random_state
-        )
-        seg: TemporalSegmentation = segment_instances(
-            np.hstack(states), actions, np.concatenate(times), self.n_actions, clusterer
-        )
-        return AttentionModel(
-            extractors=self.extractors,
-            means=means,
-            components=comps,
-            bandwidths=np.array(bws),
-            states=states,
-            actions=actions,
-            subsets=seg.labels,
-            n_actions=self.n_actions,
-            info_gain=np.array(gains),
-            image_shape=images.shape[1:],
-        )
-
-
-def _subsampled_gain(s: FloatArray, a: IntArray, h: float, max_samples: int, seed: int) -> float:
-    rng = np.random.default_rng(seed)
-    idx = rng.choice(len(a), min(len(a), max_samples), replace=False)
-    return information_gain(s[idx], a[idx], h)
-
-
 @dataclass(frozen=True)
 class StepResult:
-    """One step of the online loop.
+    """One step of a policy.
 
     Attributes
     ----------
@@ -279,12 +79,16 @@ class StepResult:
     probabilities : ndarray of shape (n_actions,)
         ``P_C(a | S_o)`` at the decision.
     selected : tuple of int
-        The extractors evaluated this step, in the order chosen.
+        The extractors computed this step, in the order chosen.
     entropies : tuple of float
         ``H_C(A | S_o)`` before the first and after each selection (Eq. 2).
     n_instances : int
         ``|C_U|`` at the decision.
     used_all_instances : bool
+    extractor_s : tuple of float
+        Seconds spent computing each extractor of ``selected`` (filter, reduction and mapping).
+    step_s : float
+        Seconds of the whole decision (extractors, instance sets, entropies, action).
     """
 
     action: int
@@ -293,21 +97,18 @@ class StepResult:
     entropies: tuple[float, ...]
     n_instances: int
     used_all_instances: bool
-
-
-@dataclass
-class _History:
-    states: deque = field(default_factory=deque)
+    extractor_s: tuple[float, ...] = ()
+    step_s: float = 0.0
 
 
 class AttentionSelector:
-    """The online loop of the paper (module docstring): a policy ``image -> action``.
+    """The online loop of the paper and its baselines (module docstring): a policy ``image -> action``.
 
     Parameters
     ----------
     model : AttentionModel
-    mode : {"select", "all", "single", "random"}, default="select"
-    entropy_threshold : float, default=0.35
+    mode : {"select", "all", "subset", "random"}, default="select"
+    entropy_threshold : float, default=0.6
         ``H_th`` [nats].
     history : int, default=5
         ``h``, the number of past steps whose substates choose the subsets.
@@ -315,27 +116,44 @@ class AttentionSelector:
         ``C_th``: a subset is used when more than this many of the ``h`` past states fall in its support.
     support_radius : float, default=2.0
         "In the support" = within this many bandwidths (root-mean-square per dimension) of an instance.
-    prior_weight : float, default=0.5
-        Pseudo-instances of the prior in ``P_C(a | S_o)``.
-    n_expect : int, default=64
+    prior_weight : float, default=2.0
+        ``alpha``, pseudo-instances of the prior in ``P_C(a | S_o)``.
+    n_expect : int, default=12
         Instances (largest posterior weight) over which the expected entropy is computed.
+    n_voters : int, default=96
+        Instances (largest posterior weight) that vote in each expected posterior.
+    shortlist : int, default=4
+        After the first pick, the expected entropy is computed for this many remaining extractors,
+        those of least expected entropy on ``C_U`` with nothing observed (cached per ``C_U``).
+    gain_threshold : float, default=0.0
+        Stop selecting, too, when the best expected entropy is not below the current one by more
+        than this [nats] (no extractor promises information; 0: the paper's rule alone).
+    subset : sequence of int or None
+        The extractors of ``mode="subset"`` (default: the largest information gain alone).
+    random_size : float or None
+        Mean number of extractors per step of ``mode="random"`` (required there).
     rng : numpy Generator or None
         Draws of the ``"random"`` mode.
     """
 
-    MODES = ("select", "all", "single", "random")
+    MODES = ("select", "all", "subset", "random")
 
     def __init__(
         self,
         model: AttentionModel,
         *,
         mode: str = "select",
-        entropy_threshold: float = 0.35,
+        entropy_threshold: float = 0.6,
         history: int = 5,
         count_threshold: int = 2,
         support_radius: float = 2.0,
-        prior_weight: float = 0.5,
-        n_expect: int = 64,
+        prior_weight: float = 2.0,
+        n_expect: int = 12,
+        n_voters: int = 96,
+        shortlist: int = 4,
+        gain_threshold: float = 0.0,
+        subset: Sequence[int] | None = None,
+        random_size: float | None = None,
         rng: np.random.Generator | None = None,
     ) -> None:
         if mode not in self.MODES:
@@ -346,6 +164,14 @@ class AttentionSelector:
             )
         if not entropy_threshold >= 0:
             raise ConfigError(f"entropy_threshold ({entropy_threshold!r}) must be >= 0")
+        if not prior_weight > 0:
+            raise ConfigError(f"prior_weight ({prior_weight!r}) must be > 0")
+        n = model.n_extractors
+        if mode == "random" and (random_size is None or not 1.0 <= random_size <= n):
+            raise ConfigError(f"random_size ({random_size!r}) must be in [1, {n}] for mode 'random'")
+        chosen = [int(np.argmax(model.info_gain))] if subset is None else [int(i) for i in subset]
+        if not chosen or len(set(chosen)) != len(chosen) or min(chosen) < 0 or max(chosen) >= n:
+            raise ConfigError(f"subset ({subset!r}) must be distinct extractor indices in [0, {n})")
         self.model = model
         self.mode = mode
         self.entropy_threshold = entropy_threshold
@@ -354,151 +180,286 @@ class AttentionSelector:
         self.support_radius = support_radius
         self.prior_weight = prior_weight
         self.n_expect = n_expect
+        self.n_voters = n_voters
+        self.shortlist = shortlist
+        self.gain_threshold = gain_threshold
+        self.subset = tuple(chosen)
+        self.random_size = random_size
         self.rng = rng if rng is not None else np.random.default_rng(0)
-        m = model
-        self._onehot = np.eye(m.n_actions)[m.actions]  # (N, A)
-        self._first_choice: dict[tuple[int, ...], int] = {}
-        self.best_single = int(np.argmax(m.info_gain))
+        self._onehot = np.eye(model.n_actions)[model.actions]  # (N, A)
+        self._all = np.arange(len(model.actions))
+        # instances sorted by subset, for the per-subset maximum of the kernel (np.maximum.reduceat)
+        self._by_subset = np.argsort(model.subsets, kind="stable")
+        self._subset_starts = np.searchsorted(model.subsets[self._by_subset], np.arange(model.n_subsets))
+        self._dims = np.array([s.shape[1] for s in model.states])
+        self._ranking: dict[tuple[int, ...], FloatArray] = {}
+        self._subset_table: FloatArray | None = None
+        self._priors: dict[tuple[int, int, int], FloatArray] = {}
+        self._instance_sets: dict[tuple[int, ...], IntArray] = {}
         self.reset()
 
     def reset(self) -> None:
         """Forget the history (start of an episode)."""
-        self._past: deque[dict[int, FloatArray]] = deque(maxlen=self.history)
+        self._support: deque[NDArray[np.bool_]] = deque(maxlen=self.history)
 
     # ---------------------------------------------------------------- pieces
-    def _log_kernel(self, observed: dict[int, FloatArray], idx: IntArray) -> FloatArray:
-        """``log K_u`` of the observed substates against instances ``idx``, shape (len(idx),)."""
-        m = self.model
+    def _sq_kernel(self, i: int, s: FloatArray, idx: IntArray | None = None) -> FloatArray:
+        """``-|s - s_i^u|^2 / 2 h_i^2`` for the instances ``idx`` (all when None)."""
+        states = self.model.states[i] if idx is None else self.model.states[i][idx]
+        diff = states - s
+        return np.einsum("ij,ij->i", diff, diff) * (-0.5 / self.model.bandwidths[i] ** 2)
+
+    def _raw_log_kernel(self, observed: dict[int, FloatArray], idx: IntArray) -> FloatArray:
+        """``-sum_i |s_i - s_i^u|^2 / 2 h_i^2`` over the observed extractors, for instances ``idx``."""
         out = np.zeros(len(idx))
-        scale2 = self._joint_scale(observed) ** 2
         for i, s in observed.items():
-            diff = m.states[i][idx] - s
-            out -= np.einsum("ij,ij->i", diff, diff) / (2.0 * scale2 * m.bandwidths[i] ** 2)
+            out += self._sq_kernel(i, s, idx)
         return out
 
-    def _joint_scale(self, observed) -> float:
-        """Bandwidth factor for the joint space of the observed substates: Scott's rule
-        ``N^(-1/(D+4))`` for the joint dimension ``D`` over the rule for one substate's dimension."""
-        if len(observed) <= 1:
+    def _joint_scale(self, n_observed: int) -> float:
+        """Bandwidth factor for ``n_observed`` substates: Scott's rule ``N^(-1/(D+4))`` for the joint
+        dimension ``D`` over the rule for one substate's dimension ``d``."""
+        if n_observed <= 1:
             return 1.0
         n = float(len(self.model.actions))
-        dims = [self.model.states[i].shape[1] for i in observed]
-        return float(n ** (-1.0 / (sum(dims) + 4)) / n ** (-1.0 / (dims[0] + 4)))
+        d = float(self._dims[0])
+        return float(n ** (-1.0 / (n_observed * d + 4)) / n ** (-1.0 / (d + 4)))
+
+    def _log_kernel(self, observed: dict[int, FloatArray], idx: IntArray) -> FloatArray:
+        """``log K_u`` of the observed substates against instances ``idx`` (joint bandwidths)."""
+        return self._raw_log_kernel(observed, idx) / self._joint_scale(len(observed)) ** 2
+
+    def _tempered(self, counts: FloatArray, weight_sum: FloatArray, n_eff: FloatArray, prior: FloatArray):
+        """``(n_eff P_kernel + alpha P_prior) / (n_eff + alpha)`` (module docstring), row-wise."""
+        p_kernel = counts / weight_sum[..., None]
+        return (n_eff[..., None] * p_kernel + self.prior_weight * prior) / (
+            n_eff[..., None] + self.prior_weight
+        )
+
+    def _prior(self, idx: IntArray) -> FloatArray:
+        """The action distribution of the instances ``idx``."""
+        key = (len(idx), int(idx[0]), int(idx[-1]))
+        if key not in self._priors:
+            self._priors[key] = np.bincount(self.model.actions[idx], minlength=self.model.n_actions) / len(
+                idx
+            )
+        return self._priors[key]
+
+    def _posterior_raw(self, raw_idx: FloatArray, idx: IntArray, n_observed: int) -> FloatArray:
+        """``P_C(a | S_o)`` from the raw log kernel of the observed substates on ``idx``."""
+        prior = self._prior(idx)
+        if n_observed == 0:
+            return prior
+        w = np.exp((raw_idx - raw_idx.max()) / self._joint_scale(n_observed) ** 2)  # relative to the nearest
+        sw = w.sum()
+        n_eff = sw * sw / float(np.dot(w, w))
+        counts = np.bincount(self.model.actions[idx], weights=w, minlength=self.model.n_actions)
+        return self._tempered(counts, np.asarray(sw), np.asarray(n_eff), prior)
 
     def posterior(self, observed: dict[int, FloatArray], idx: IntArray) -> FloatArray:
         """``P_C(a | S_o)`` on the instances ``idx`` (module docstring), shape (n_actions,)."""
-        prior = self._onehot[idx].mean(axis=0)
-        if not observed:
-            return prior
-        logk = self._log_kernel(observed, idx)
-        k = np.exp(logk - logk.max())  # relative to the nearest instance (no underflow in many dimensions)
-        counts = k @ self._onehot[idx] + self.prior_weight * prior
-        return counts / counts.sum()
+        return self._posterior_raw(self._raw_log_kernel(observed, idx), idx, len(observed))
+
+    def _support_raw(self, raw_all: FloatArray, dims: int) -> NDArray[np.bool_]:
+        """Which subsets ``U_j`` have an instance within ``support_radius`` of the observed state."""
+        if dims == 0:
+            return np.ones(self.model.n_subsets, bool)  # nothing observed: every subset supports it
+        best = np.maximum.reduceat(raw_all[self._by_subset], self._subset_starts)
+        return -2.0 * best / dims <= self.support_radius**2
 
     def choose_instances(self) -> IntArray | None:
         """``C_U`` from the last ``h`` observed substates; ``None`` means all of ``U``."""
         m = self.model
-        if not self._past:
+        if not self._support:
             return None
-        all_idx = np.arange(len(m.actions))
-        counts = np.zeros(m.n_subsets, np.int64)
-        for obs in self._past:
-            if not obs:
-                counts += 1  # nothing observed: every subset supports it
-                continue
-            dims = sum(m.states[i].shape[1] for i in obs)
-            best = np.full(m.n_subsets, -np.inf)
-            np.maximum.at(best, m.subsets, self._log_kernel(obs, all_idx))
-            counts += (-2.0 * best / dims <= self.support_radius**2).astype(np.int64)
+        counts = np.sum(np.array(self._support), axis=0)
         chosen = counts > self.count_threshold
         chosen[np.minimum(np.flatnonzero(chosen) + 1, m.n_subsets - 1)] = True  # and the temporal neighbour
         if not chosen.any() or chosen.all():
             return None
-        return np.flatnonzero(chosen[m.subsets])
+        key = tuple(np.flatnonzero(chosen).tolist())
+        if key not in self._instance_sets:
+            self._instance_sets[key] = np.flatnonzero(chosen[m.subsets])
+        return self._instance_sets[key]
 
-    def expected_entropy(self, observed: dict[int, FloatArray], idx: IntArray, candidate: int) -> float:
-        """``E_s[H_C(A | S_o, s)]`` for the unselected extractor ``candidate`` (module docstring)."""
+    def expected_entropies(
+        self, observed: dict[int, FloatArray], idx: IntArray, candidates: Sequence[int]
+    ) -> FloatArray:
+        """``E_s[H_C(A | S_o, s)]`` for each unselected extractor of ``candidates`` (module docstring),
+        all candidates at once: shape (len(candidates),)."""
+        return self._expected_raw(self._raw_log_kernel(observed, idx), idx, len(observed), candidates)
+
+    def _expected_raw(
+        self,
+        raw_idx: FloatArray,
+        idx: IntArray,
+        n_observed: int,
+        candidates: Sequence[int],
+        widen: int = 1,
+    ) -> FloatArray:
+        """Expected entropies: the ``n_expect`` instances of largest weight are the outcomes ``s = s^v``
+        (weighted by ``w_v``); for each, the posterior is voted by the ``n_voters`` instances of largest
+        weight (``v`` itself left out) with weights ``w_u K_c(s^u - s^v)``; ``widen`` multiplies both
+        numbers (the once-per-``C_U`` ranking)."""
         m = self.model
-        if observed:
-            logk = self._log_kernel(observed, idx)
-            top = np.argsort(logk)[::-1][: self.n_expect]
+        scale2 = self._joint_scale(n_observed + 1) ** 2
+        n_vote = min(self.n_voters * widen, len(idx))
+        t = min(self.n_expect * widen, n_vote)
+        if n_observed:
+            voters = (
+                np.argpartition(-raw_idx, n_vote - 1)[:n_vote] if n_vote < len(idx) else np.arange(len(idx))
+            )
+            voters = voters[np.argsort(-raw_idx[voters], kind="stable")]
+            w = np.exp(
+                (raw_idx[voters] - raw_idx[voters[0]]) / scale2
+            )  # weights after the candidate's widening
         else:
-            top = np.random.default_rng(len(idx)).permutation(len(idx))[: 4 * self.n_expect]
-            logk = np.zeros(len(idx))
-        sub = idx[top]
-        w = np.exp(logk[top] - logk[top].max())
-        s = m.states[candidate][sub]
-        sq = np.einsum("ij,ij->i", s, s)
-        kf = np.exp(
-            -np.maximum(sq[:, None] + sq[None, :] - 2.0 * s @ s.T, 0.0) / (2.0 * m.bandwidths[candidate] ** 2)
-        )
-        np.fill_diagonal(kf, 0.0)  # leave-one-out: s^v does not vote for itself
-        joint = kf * w[None, :]
-        joint /= np.maximum(joint.max(axis=1, keepdims=True), 1e-300)  # relative to the nearest
-        prior = self._onehot[idx].mean(axis=0)
-        counts = joint @ self._onehot[sub] + self.prior_weight * prior
-        p = counts / counts.sum(axis=1, keepdims=True)
-        h = -np.sum(p * np.log(np.maximum(p, _EPS)), axis=1)
-        return float(np.sum(w * h) / np.sum(w))
-
-    def _pick(self, observed: dict[int, FloatArray], idx: IntArray, remaining: list[int], key) -> int:
-        if self.mode == "random":
-            return int(self.rng.choice(remaining))
-        if not observed and key in self._first_choice and self._first_choice[key] in remaining:
-            return self._first_choice[key]
-        scores = [self.expected_entropy(observed, idx, c) for c in remaining]
-        best = remaining[int(np.argmin(scores))]
-        if not observed:
-            self._first_choice[key] = best
-        return best
+            voters = np.random.default_rng(len(idx)).permutation(len(idx))[:n_vote]
+            w = np.ones(n_vote)
+        sub = idx[voters]  # the outcomes are the first t (largest weight)
+        S = np.stack([m.states[c][sub] for c in candidates])  # (C, M, d)
+        # log of the joint weight w_u K_c(s^u - s^v) of voter u for outcome v
+        G = S[:, :t] @ S.transpose(0, 2, 1)  # (C, T, M)
+        sq = np.einsum("cmd,cmd->cm", S, S)
+        G *= 2.0
+        G -= sq[:, :t, None]
+        G -= sq[:, None, :]
+        np.minimum(G, 0.0, out=G)  # -|s^u - s^v|^2
+        G *= (0.5 / (m.bandwidths[list(candidates)] ** 2 * scale2))[:, None, None]
+        G += np.log(np.maximum(w, 1e-300))[None, None, :]
+        joint = np.exp(G, out=G)
+        joint[:, np.arange(t), np.arange(t)] = 0.0  # leave-one-out: s^v does not vote for itself
+        sw = joint.sum(axis=2)
+        n_eff = sw * sw / np.maximum(np.einsum("ctm,ctm->ct", joint, joint), 1e-300)
+        p = self._tempered(joint @ self._onehot[sub], np.maximum(sw, 1e-300), n_eff, self._prior(idx))
+        h = -np.sum(p * np.log(np.maximum(p, _EPS)), axis=2)  # (C, T)
+        return (h @ w[:t]) / w[:t].sum()
 
     # ----------------------------------------------------------------- loop
     def step(self, image: NDArray[np.uint8]) -> StepResult:
-        """Run the online loop on one camera image (H, W) uint8 and return the decision."""
+        """Run the policy on one camera image (H, W) uint8 and return the decision."""
+        t0 = time.thread_time()
         image = check_images(image, self.model.image_shape)[0]
-        m = self.model
-        all_idx = np.arange(len(m.actions))
         cache: dict[int, FloatArray] = {}
+        seconds: dict[int, float] = {}
 
         def substate(i: int) -> FloatArray:
             if i not in cache:
-                cache[i] = m.substate(i, image)
+                t = time.thread_time()
+                cache[i] = self.model.substate(i, image)
+                seconds[i] = time.thread_time() - t
             return cache[i]
 
-        observed: dict[int, FloatArray] = {}
-        if self.mode in ("all", "single"):
-            use = range(m.n_extractors) if self.mode == "all" else [self.best_single]
-            observed = {i: substate(i) for i in use}
-            p = self.posterior(observed, all_idx)
-            return self._finish(p, tuple(cache), (entropy(p),), len(all_idx), True, observed)
+        if self.mode in ("all", "subset"):
+            use = range(self.model.n_extractors) if self.mode == "all" else self.subset
+            raw = np.zeros(len(self._all))
+            for i in use:
+                raw += self._sq_kernel(i, substate(i))
+            p = self._posterior_raw(raw, self._all, len(cache))
+            return self._result(p, tuple(cache), (entropy(p),), len(self._all), True, seconds, t0)
+        if self.mode == "random":
+            return self._random_step(substate, seconds, t0)
+        return self._select_step(substate, seconds, t0)
 
+    def _random_step(self, substate: Callable[[int], FloatArray], seconds: dict[int, float], t0: float):
+        assert self.random_size is not None
+        k = int(np.floor(self.random_size))
+        k += int(self.rng.random() < self.random_size - k)
+        picks = [int(i) for i in self.rng.choice(self.model.n_extractors, k, replace=False)]
+        raw = np.zeros(len(self._all))
+        for i in picks:
+            raw += self._sq_kernel(i, substate(i))
         chosen = self.choose_instances()
-        idx = all_idx if chosen is None else chosen
+        idx = self._all if chosen is None else chosen
+        p = self._posterior_raw(raw[idx], idx, k)
+        self._support.append(self._support_raw(raw, int(sum(self._dims[i] for i in picks))))
+        return self._result(p, tuple(picks), (entropy(p),), len(idx), chosen is None, seconds, t0)
+
+    def _select_step(self, substate: Callable[[int], FloatArray], seconds: dict[int, float], t0: float):
+        m = self.model
+        chosen = self.choose_instances()
+        idx = self._all if chosen is None else chosen
         key = (-1,) if chosen is None else tuple(np.unique(m.subsets[idx]).tolist())
+        raw = np.zeros(len(self._all))  # raw log kernel of the observed substates, every instance
+        observed: list[int] = []
         order: list[int] = []
-        p = self.posterior(observed, idx)
+        p = self._posterior_raw(raw[idx], idx, 0)
         entropies = [entropy(p)]
         while entropies[-1] >= self.entropy_threshold:
             remaining = [i for i in range(m.n_extractors) if i not in observed]
             if not remaining:
-                if len(idx) == len(all_idx):
+                if len(idx) == len(self._all):
                     break
-                idx, key, observed = all_idx, (-1,), {}  # the paper: k = n and C_U != U -> C_U = U, k = 0
-                p = self.posterior(observed, idx)
+                idx, key, observed = self._all, (-1,), []  # the paper: k = n and C_U != U -> C_U = U, k = 0
+                raw = np.zeros(len(self._all))
+                p = self._posterior_raw(raw, idx, 0)
                 entropies.append(entropy(p))
                 continue
-            pick = self._pick(observed, idx, remaining, key)
-            observed[pick] = substate(pick)
+            if len(order) == m.n_extractors:
+                # every extractor has been run: on C_U = U they are taken in the order of their
+                # ranking on U (no expectation needed, each costs nothing more to observe)
+                ranking = self._ranking.setdefault(key, self._local_ranking(key))
+                pick, expected = min(remaining, key=lambda i: ranking[i]), -np.inf
+            else:
+                pick, expected = self._pick(raw[idx], idx, observed, remaining, key)
+            if self.gain_threshold > 0 and entropies[-1] - expected < self.gain_threshold:
+                break
+            raw += self._sq_kernel(pick, substate(pick))
+            observed.append(pick)
             if pick not in order:
                 order.append(pick)
-            p = self.posterior(observed, idx)
+            p = self._posterior_raw(raw[idx], idx, len(observed))
             entropies.append(entropy(p))
-        return self._finish(p, tuple(order), tuple(entropies), len(idx), len(idx) == len(all_idx), observed)
+        self._support.append(self._support_raw(raw, int(sum(self._dims[i] for i in observed))))
+        used_all = len(idx) == len(self._all)
+        return self._result(p, tuple(order), tuple(entropies), len(idx), used_all, seconds, t0)
 
-    def _finish(self, p, selected, entropies, n_instances, used_all, observed) -> StepResult:
-        self._past.append(dict(observed))
+    def _local_ranking(self, key: tuple[int, ...]) -> FloatArray:
+        """Expected entropy of each extractor on ``C_U`` with nothing observed, approximated by the
+        size-weighted mean over its subsets ``U_j`` of the value on ``U_j`` alone (computed once per
+        subset): the first pick and the shortlist."""
+        m = self.model
+        if self._subset_table is None:
+            every = list(range(m.n_extractors))
+            table = np.zeros((m.n_subsets, m.n_extractors))
+            for j in range(m.n_subsets):
+                members = np.flatnonzero(m.subsets == j)
+                table[j] = self._expected_raw(np.zeros(len(members)), members, 0, every, widen=4)
+            self._subset_table = table
+        sizes = np.bincount(m.subsets, minlength=m.n_subsets).astype(float)
+        if key != (-1,):
+            weights = np.zeros(m.n_subsets)
+            weights[list(key)] = sizes[list(key)]
+            sizes = weights
+        return sizes @ self._subset_table / sizes.sum()
+
+    def _pick(
+        self, raw_idx: FloatArray, idx: IntArray, observed: list[int], remaining: list[int], key
+    ) -> tuple[int, float]:
+        """The extractor of least expected entropy among the ``shortlist`` remaining ones that are
+        best on ``C_U`` alone (:meth:`_local_ranking`), and that entropy; the first pick is the best
+        on ``C_U`` alone."""
+        if key not in self._ranking:
+            self._ranking[key] = self._local_ranking(key)
+        local = self._ranking[key]
+        if not observed:
+            k = min(remaining, key=lambda i: local[i])
+            return k, float(local[k])
+        short = sorted(remaining, key=lambda i: local[i])[: self.shortlist]
+        expected = self._expected_raw(raw_idx, idx, len(observed), short)
+        j = int(np.argmin(expected))
+        return short[j], float(expected[j])
+
+    def _result(self, p, selected, entropies, n_instances, used_all, seconds, t0) -> StepResult:
         return StepResult(
-            int(np.argmax(p)), p, tuple(selected), tuple(entropies), int(n_instances), bool(used_all)
+            int(np.argmax(p)),
+            p,
+            tuple(selected),
+            tuple(entropies),
+            int(n_instances),
+            bool(used_all),
+            tuple(seconds[i] for i in selected),
+            time.thread_time() - t0,
         )
 
     def __call__(self, image: NDArray[np.uint8]) -> int:

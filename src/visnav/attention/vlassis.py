@@ -13,6 +13,11 @@ with an isotropic Gaussian kernel ``K_h`` of fixed bandwidth ``h`` and an orthon
 A low risk means the posterior ``p(a | s)`` is peaked on the right action, i.e. a small conditional
 entropy ``H(A | S)`` and a large mutual information ``I(S; A) = H(A) - H(A | S)``.
 
+With several extractors, the paper maximises the information of the *product* state
+``s_E = (s_1, ..., s_n)``: :class:`JointKernelRiskProjection` minimises ``R`` of ``s_E`` over all
+blocks ``W_i`` together (``dR/dW_i = Z_i^T (L S)_i / (N h^2)``, the columns of ``i``), beside the
+independent fit of each block by :class:`KernelRiskProjection`.
+
 The analytic gradient (derived here, checked against finite differences in ``tests/test_vlassis.py``)::
 
     dR/dW = 1/(N h^2) sum_{u,v} M_uv (x_u - x_v)(s_u - s_v)^T = 1/(N h^2) X^T L S,
@@ -41,7 +46,14 @@ from visnav.errors import ConfigError
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["KernelRiskProjection", "kernel_risk", "kernel_risk_grad", "parzen_log_weights", "scott_bandwidth"]
+__all__ = [
+    "JointKernelRiskProjection",
+    "KernelRiskProjection",
+    "kernel_risk",
+    "kernel_risk_grad",
+    "parzen_log_weights",
+    "scott_bandwidth",
+]
 
 
 def scott_bandwidth(n_samples: int, n_dims: int) -> float:
@@ -95,12 +107,18 @@ def kernel_risk_grad(W: ArrayLike, X: ArrayLike, y: ArrayLike, bandwidth: float)
 
 
 def _risk_grad(W: FloatArray, X: FloatArray, same: FloatArray, bandwidth: float) -> tuple[float, FloatArray]:
-    S, P, p = _posteriors(W, X, same, bandwidth)
+    risk, dS = _risk_grad_states(X @ W, same, bandwidth)
+    return risk, X.T @ dS
+
+
+def _risk_grad_states(S: FloatArray, same: FloatArray, bandwidth: float) -> tuple[float, FloatArray]:
+    """``R`` and ``dR/dS = L S / (N h^2)`` (module docstring) for the states ``S`` (N, d)."""
+    P = _softmax_rows(parzen_log_weights(S, bandwidth))
+    p = np.einsum("ij,ij->i", P, same)
     M = same - p[:, None]
     M *= P  # M_uv = P_uv ([a_u = a_v] - p_u)
     LS = (M.sum(axis=1) + M.sum(axis=0))[:, None] * S - M @ S - M.T @ S  # L @ S without forming L
-    grad = X.T @ LS / (X.shape[0] * bandwidth * bandwidth)
-    return float(1.0 - p.mean()), grad
+    return float(1.0 - p.mean()), LS / (S.shape[0] * bandwidth * bandwidth)
 
 
 def _retract(W: FloatArray) -> FloatArray:
@@ -184,6 +202,8 @@ class KernelRiskProjection:
     ----------
     components_ : ndarray of shape (D, d)
         Maps centred raw inputs to substates: ``s = (x - mean_) @ components_``.
+    whitening_ : ndarray of shape (D, p)
+        ``z = (x - mean_) @ whitening_``; ``components_ = whitening_ @ W_``.
     W_ : ndarray of shape (p, d)
         The orthonormal mapping matrix in whitened space.
     bandwidth_ : float
@@ -251,6 +271,7 @@ class KernelRiskProjection:
         W, history = _stiefel_descent(W0, Z, y, h, self.max_iter, self.tol)
         self.W_ = W
         self.mean_ = wh.mean
+        self.whitening_ = wh.basis
         self.components_ = wh.basis @ W
         self.bandwidth_ = float(h)
         self.risk_history_ = history
@@ -313,33 +334,151 @@ class KernelRiskProjection:
 def _stiefel_descent(
     W: FloatArray, Z: FloatArray, y: NDArray[np.int64], h: float, max_iter: int, tol: float
 ) -> tuple[FloatArray, list[float]]:
-    """Riemannian steepest descent: unit-norm direction, QR retraction, Armijo backtracking.
+    """Riemannian steepest descent of ``R(W)`` on one Stiefel manifold (:func:`_block_descent`)."""
+    Ws, history = _block_descent([W], [Z], y, h, max_iter, tol)
+    return Ws[0], history
+
+
+def _block_descent(
+    Ws: list[FloatArray], Zs: list[FloatArray], y: NDArray[np.int64], h: float, max_iter: int, tol: float
+) -> tuple[list[FloatArray], list[float]]:
+    """Steepest descent of the risk of the product state ``S = [Z_1 W_1, ..., Z_n W_n]`` on the
+    product of Stiefel manifolds: unit-norm direction (the Riemannian gradients of all blocks
+    together), QR retraction of each block, Armijo backtracking.
 
     The step ``t`` (the Frobenius length of the move before retraction) grows by 1.5 after an
     accepted step and halves on a rejected one; the descent stops after ``max_iter`` iterations,
     when ``t < 1e-4``, or after three accepted steps in a row each gaining less than ``tol``.
     """
     same = _same(y)
-    risk, G = _risk_grad(W, Z, same, h)
+    cols = np.cumsum([0] + [W.shape[1] for W in Ws])
+
+    def evaluate(blocks: list[FloatArray]) -> tuple[float, list[FloatArray]]:
+        S = np.hstack([Z @ W for Z, W in zip(Zs, blocks, strict=True)])
+        risk, dS = _risk_grad_states(S, same, h)
+        return risk, [Z.T @ dS[:, cols[i] : cols[i + 1]] for i, Z in enumerate(Zs)]
+
+    risk, G = evaluate(Ws)
     history = [risk]
     step, small = 0.3, 0
     for _ in range(max_iter):
-        rgrad = G - W @ (0.5 * (W.T @ G + G.T @ W))
-        gnorm = float(np.linalg.norm(rgrad))
+        rgrad = [g - W @ (0.5 * (W.T @ g + g.T @ W)) for W, g in zip(Ws, G, strict=True)]
+        gnorm = float(np.sqrt(sum(np.sum(r * r) for r in rgrad)))
         if gnorm < 1e-12:
             break
         while step >= 1e-4:
-            W_new = _retract(W - (step / gnorm) * rgrad)
-            risk_new, G_new = _risk_grad(W_new, Z, same, h)
+            W_new = [_retract(W - (step / gnorm) * r) for W, r in zip(Ws, rgrad, strict=True)]
+            risk_new, G_new = evaluate(W_new)
             if risk_new <= risk - 1e-4 * step * gnorm:
                 break
             step *= 0.5
         if step < 1e-4:
             break
         small = small + 1 if risk - risk_new < tol else 0
-        W, risk, G = W_new, risk_new, G_new
+        Ws, risk, G = W_new, risk_new, G_new
         history.append(risk)
         step *= 1.5
         if small >= 3:
             break
-    return W, history
+    return Ws, history
+
+
+class JointKernelRiskProjection:
+    """Mapping matrices ``W_1 .. W_n`` learnt together on the product state (the paper's Eq. 1).
+
+    The attention paper learns each ``W_i`` "by maximizing the information gain of s_E (direct
+    product of s_1, ..., s_n) with respect to the supervised action": here the kernel-smoothed risk
+    ``R`` of the Parzen classifier on ``s_E = (W_1^T z_1, ..., W_n^T z_n)`` (``z_i`` the whitened
+    output of extractor ``i``) is minimised over all blocks at once, each ``W_i`` kept orthonormal
+    (the gradient of block ``i`` is ``Z_i^T (L S)_i / (N h^2)``, module docstring). The bandwidth is
+    Scott's rule for the joint dimension ``sum d_i``. It starts from independent fits
+    (:class:`KernelRiskProjection` of each block), so it refines what they learnt: a block may give
+    up what another block already carries for information the others lack.
+
+    Parameters
+    ----------
+    n_components : int, default=2
+        ``d_i`` of every block.
+    max_iter : int, default=60
+    tol : float, default=1e-6
+    max_samples : int, default=1200
+        Instances used (the risk is ``O(N^2)``), drawn at random.
+    independent_iter : int, default=40
+        Iterations of each block's independent fit (the starting point).
+    random_state : int or None, default=0
+
+    Attributes
+    ----------
+    means_ : list of ndarray (D_i,)
+    components_ : list of ndarray (D_i, d_i)
+        ``s_i = (x_i - means_[i]) @ components_[i]``.
+    independent_ : list of KernelRiskProjection
+        The starting fits (their ``components_`` are the independent mapping matrices).
+    bandwidth_ : float
+    risk_, risk_history_, n_iter_
+        The joint risk, from the independent start (``risk_history_[0]``) to the end.
+    """
+
+    def __init__(
+        self,
+        n_components: int = 2,
+        *,
+        max_iter: int = 60,
+        tol: float = 1e-6,
+        max_samples: int = 1200,
+        independent_iter: int = 40,
+        random_state: int | None = 0,
+    ) -> None:
+        self.n_components = n_components
+        self.max_iter = max_iter
+        self.tol = tol
+        self.max_samples = max_samples
+        self.independent_iter = independent_iter
+        self.random_state = random_state
+
+    def fit(self, Xs: list[ArrayLike], y: ArrayLike) -> JointKernelRiskProjection:
+        """Learn the blocks from the outputs ``Xs[i]`` (N, D_i) of every extractor and labels ``y``."""
+        if len(Xs) == 0:
+            raise ConfigError("Xs is empty: no extractor outputs to map")
+        arrays = [np.asarray(X, dtype=float) for X in Xs]
+        n = arrays[0].shape[0]
+        if any(X.ndim != 2 or X.shape[0] != n for X in arrays):
+            raise ConfigError(f"every X must be (N={n}, D_i), got {[X.shape for X in arrays]}")
+        rng = np.random.default_rng(self.random_state)
+        idx = (
+            np.sort(rng.choice(n, self.max_samples, replace=False)) if n > self.max_samples else np.arange(n)
+        )
+        y_all = np.asarray(y)
+        fits = [
+            KernelRiskProjection(
+                self.n_components,
+                max_iter=self.independent_iter,
+                tol=self.tol,
+                max_samples=len(idx),
+                random_state=None if self.random_state is None else self.random_state + i,
+            ).fit(X[idx], y_all[idx])
+            for i, X in enumerate(arrays)
+        ]
+        labels = np.unique(y_all[idx], return_inverse=True)[1]
+        Zs = [(X[idx] - f.mean_) @ f.whitening_ for X, f in zip(arrays, fits, strict=True)]
+        h = scott_bandwidth(len(idx), self.n_components * len(arrays))
+        Ws, history = _block_descent([f.W_ for f in fits], Zs, labels, h, self.max_iter, self.tol)
+        self.independent_ = fits
+        self.means_ = [f.mean_ for f in fits]
+        self.components_ = [f.whitening_ @ W for f, W in zip(fits, Ws, strict=True)]
+        self.bandwidth_ = float(h)
+        self.risk_history_ = history
+        self.risk_ = history[-1]
+        self.n_iter_ = len(history) - 1
+        return self
+
+    def transform(self, Xs: list[ArrayLike]) -> list[FloatArray]:
+        """The substates ``s_i`` (N, d_i) of every block."""
+        if not hasattr(self, "components_"):
+            raise ConfigError("JointKernelRiskProjection is not fitted: call fit(Xs, y) first")
+        if len(Xs) != len(self.components_):
+            raise ConfigError(f"expected {len(self.components_)} blocks, got {len(Xs)}")
+        return [
+            (np.asarray(X, dtype=float) - m) @ c
+            for X, m, c in zip(Xs, self.means_, self.components_, strict=True)
+        ]

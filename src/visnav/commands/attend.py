@@ -1,4 +1,4 @@
-"""`visnav attend train|run|eval`: visual attention by information gain on the corridor task."""
+"""`visnav attend train|run|eval`: visual attention by information gain on the junction tasks."""
 
 from __future__ import annotations
 
@@ -13,12 +13,37 @@ ModelOption = Annotated[
     Path, typer.Option("--model", help="Attention model file written by `visnav attend train`.")
 ]
 SmallOption = Annotated[bool, typer.Option("--small", help="Small settings (a quick smoke run).")]
+TaskOption = Annotated[
+    str,
+    typer.Option("--task", help="Task name (poster-door, door-tiles, light-poster), a comma list, or 'all'."),
+]
+OneTaskOption = Annotated[
+    str, typer.Option("--task", help="Task name: poster-door, door-tiles or light-poster.")
+]
+SeedsOption = Annotated[int, typer.Option("--seeds", help="Number of seeds: --seed, --seed + 1, ...")]
+RunsOption = Annotated[
+    int | None, typer.Option("--runs", help="Closed-loop runs per task and seed (default: 20, --small: 3).")
+]
+WorkersOption = Annotated[
+    int, typer.Option("--workers", help="Processes for the task x seed units (0: in this process).")
+]
+MappingOption = Annotated[
+    str, typer.Option("--mapping", help="Mapping matrices: 'independent' or 'joint' (the product state).")
+]
 
 
-def _settings(small: bool):
+def _settings(small: bool, runs: int | None):
+    from dataclasses import replace
+
+    from visnav.errors import ConfigError
     from visnav.pipelines.attend import AttendSettings
 
-    return AttendSettings.small() if small else AttendSettings()
+    settings = AttendSettings.small() if small else AttendSettings()
+    if runs is not None:
+        if runs < 1:
+            raise ConfigError(f"--runs ({runs}) must be >= 1")
+        settings = replace(settings, n_runs=runs)
+    return settings
 
 
 def register(app: typer.Typer, eval_app: typer.Typer) -> None:
@@ -32,53 +57,51 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
 
     @attend.command("train")
     def train(
+        task: OneTaskOption = "poster-door",
         seed: SeedOption = 0,
         out: OutOption = None,
         overwrite: OverwriteOption = False,
         small: SmallOption = False,
+        mapping: MappingOption = "independent",
     ) -> None:
-        """Generate extractors on an earlier task, learn the mapping matrices and subsets; save the model."""
+        """Generate extractors on an earlier task, learn a task's mapping matrices and subsets; save."""
+        from visnav.attention.model import MAPPINGS
+        from visnav.errors import ConfigError
         from visnav.io import save_json
-        from visnav.pipelines.attend import train_attention
+        from visnav.pipelines.attend import train_task
+        from visnav.sim.attention_worlds import task_spec
 
+        spec = task_spec(task)
+        if mapping not in MAPPINGS:
+            raise ConfigError(f"--mapping ({mapping!r}) must be one of {', '.join(MAPPINGS)}")
+        settings = _settings(small, None)
+        if mapping == "joint":
+            from dataclasses import replace
+
+            settings = replace(settings, joint=True)
+        config = {"task": task, "small": small, "mapping": mapping}
         with (
-            command_run(out, "attend-train", overwrite=overwrite, seed=seed, config={"small": small})
-            as folder,
+            command_run(out, "attend-train", overwrite=overwrite, seed=seed, config=config) as folder,
             stages(3) as on_stage,
         ):
-            model = train_attention(_settings(small), seed, on_stage)
+            trained = train_task(spec, settings, seed, on_stage)
+            model = trained.model_joint if mapping == "joint" else trained.model
+            assert model is not None
             path = model.save(folder / "attention_model.npz")
             summary = {
                 "model": str(path),
+                "task": spec.name,
+                "mapping": mapping,
                 "n_extractors": model.n_extractors,
                 "n_subsets": model.n_subsets,
                 "n_training_instances": int(len(model.actions)),
             }
-            save_json(folder / "metrics.json", summary | {"extractors": [f.name for f in model.extractors]})
-        print_summary(folder, summary)
-
-    def _evaluate(
-        model_path: Path, seed: int, out: Path | None, overwrite: bool, small: bool, name: str, modes
-    ) -> None:
-        from visnav.attention.selector import AttentionModel
-        from visnav.commands.common import check_out
-        from visnav.errors import require_file
-        from visnav.eval import Report
-        from visnav.pipelines.attend import evaluate_attention
-
-        check_out(out, name, overwrite)
-        model = AttentionModel.load(require_file(model_path, "attention model (.npz)", "--model"))
-        report = Report("visnav attend")
-        config = {"model": model_path, "small": small, "modes": list(modes)}
-        with (
-            command_run(out, name, overwrite=overwrite, seed=seed, config=config) as folder,
-            stages(2 + 2 * len(modes)) as on_stage,
-        ):
-            metrics = evaluate_attention(
-                folder, model, _settings(small), report, seed=seed, modes=modes, on_stage=on_stage
+            save_json(
+                folder / "metrics.json",
+                summary
+                | {"extractors": [f.name for f in model.extractors], "validation": trained.validation},
             )
-            report.write(folder / "report.html")
-        print_summary(folder, {k: v for k, v in metrics.items() if isinstance(v, int | float | str)})
+        print_summary(folder, summary)
 
     @attend.command("run")
     def run(
@@ -87,28 +110,87 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         out: OutOption = None,
         overwrite: OverwriteOption = False,
         small: SmallOption = False,
+        runs: RunsOption = None,
     ) -> None:
-        """Let the learnt selector drive the robot (closed loop) and against all extractors."""
-        _evaluate(model, seed, out, overwrite, small, "attend-run", ("select", "all"))
+        """Let the learnt selector drive the robot on its task (closed loop), and all extractors."""
+        from visnav.attention.model import AttentionModel
+        from visnav.commands.common import check_out
+        from visnav.errors import require_file
+        from visnav.eval import Report
+        from visnav.pipelines.attend import run_model
+
+        settings = _settings(small, runs)
+        check_out(out, "attend-run", overwrite)
+        loaded = AttentionModel.load(require_file(model, "attention model (.npz)", "--model"))
+        report = Report("visnav attend run")
+        config = {"model": str(model), "small": small, "runs": settings.n_runs}
+        with (
+            command_run(out, "attend-run", overwrite=overwrite, seed=seed, config=config) as folder,
+            stages(2) as on_stage,
+        ):
+            metrics = run_model(folder, loaded, settings, report, seed=seed, on_stage=on_stage)
+            report.write(folder / "report.html")
+        print_summary(folder, {k: v for k, v in metrics.items() if isinstance(v, int | float | str)})
+
+    def _evaluate(
+        task: str, seed: int, seeds: int, out: Path | None, overwrite: bool, small: bool, runs, workers: int
+    ) -> None:
+        from visnav.commands.common import check_out
+        from visnav.errors import ConfigError
+        from visnav.eval import Report
+        from visnav.pipelines.attend import evaluate_tasks, parse_tasks
+
+        names = parse_tasks(task)
+        settings = _settings(small, runs)
+        if seeds < 1:
+            raise ConfigError(f"--seeds ({seeds}) must be >= 1")
+        if workers < 0:
+            raise ConfigError(f"--workers ({workers}) must be >= 0")
+        check_out(out, "attend-eval", overwrite)
+        seed_list = list(range(seed, seed + seeds))
+        report = Report("visnav attend eval")
+        config = {
+            "tasks": names,
+            "seeds": seed_list,
+            "small": small,
+            "runs": settings.n_runs,
+            "workers": workers,
+        }
+        with (
+            command_run(out, "attend-eval", overwrite=overwrite, seed=seed, config=config) as folder,
+            stages(2) as on_stage,
+        ):
+            metrics = evaluate_tasks(
+                folder, names, seed_list, settings, report, workers=workers, on_stage=on_stage
+            )
+            report.write(folder / "report.html")
+        print_summary(folder, {k: v for k, v in metrics.items() if isinstance(v, int | float | str)})
 
     @attend.command("eval")
     def evaluate(
-        model: ModelOption,
+        task: TaskOption = "all",
         seed: SeedOption = 0,
+        seeds: SeedsOption = 3,
         out: OutOption = None,
         overwrite: OverwriteOption = False,
         small: SmallOption = False,
+        runs: RunsOption = None,
+        workers: WorkersOption = 0,
     ) -> None:
-        """Selector vs all extractors, single best and random selection: success, agreement, cost."""
-        _evaluate(model, seed, out, overwrite, small, "attend-eval", ("select", "all", "single", "random"))
+        """The benchmark: per task and seed, train, then every method in closed loop (success, 95% CI,
+        extractors and time per step); the trade-off figure."""
+        _evaluate(task, seed, seeds, out, overwrite, small, runs, workers)
 
     @eval_app.command("attend")
     def eval_attend(
-        model: ModelOption,
+        task: TaskOption = "all",
         seed: SeedOption = 0,
+        seeds: SeedsOption = 3,
         out: OutOption = None,
         overwrite: OverwriteOption = False,
         small: SmallOption = False,
+        runs: RunsOption = None,
+        workers: WorkersOption = 0,
     ) -> None:
         """Same as `visnav attend eval`."""
-        _evaluate(model, seed, out, overwrite, small, "attend-eval", ("select", "all", "single", "random"))
+        _evaluate(task, seed, seeds, out, overwrite, small, runs, workers)

@@ -131,6 +131,13 @@ class NavigationTask:
     clearance_m : float, default=0.15
         Closer to a wall than this is a collision.
     max_steps : int, default=120
+    corner_radius_m : float or None, default=None
+        ``None``: the expert is pure pursuit on the route. A number: the expert follows the route's
+        segments one by one (heading toward the segment's line, ``approach_m`` ahead), switching to
+        the next segment within this distance of its first point, so that it turns in place at the
+        corners (:func:`expert_action`).
+    approach_m : float, default=0.8
+        How far ahead the segment-following expert rejoins the segment's line.
     """
 
     name: str
@@ -146,6 +153,8 @@ class NavigationTask:
     turn_threshold_rad: float = 0.2
     clearance_m: float = 0.15
     max_steps: int = 120
+    corner_radius_m: float | None = None
+    approach_m: float = 0.8
 
     def __post_init__(self) -> None:
         r = np.asarray(self.route_xy, dtype=float)
@@ -197,17 +206,43 @@ def _lookahead_point(route: FloatArray, xy: FloatArray, lookahead_m: float) -> F
 
 
 def expert_action(task: NavigationTask, pose: ArrayLike) -> int:
-    """The expert's discrete action at ``pose`` (pure pursuit on ``task.route_xy``, discretised)."""
+    """The expert's discrete action at ``pose``: ``stop`` inside ``stop_radius_m`` of the goal; else
+    pure pursuit on ``task.route_xy`` (discretised), or, with ``task.corner_radius_m``, segment
+    following that turns in place at the corners (:class:`NavigationTask`)."""
     p = np.asarray(pose, dtype=float)
     if np.linalg.norm(p[:2] - task.goal_xy) < task.stop_radius_m:
         return STOP
-    target = _lookahead_point(task.route_xy, p[:2], task.lookahead_m)
-    err = float(wrap_angle(np.arctan2(target[1] - p[1], target[0] - p[0]) - p[2]))
+    if task.corner_radius_m is None:
+        target = _lookahead_point(task.route_xy, p[:2], task.lookahead_m)
+        err = float(wrap_angle(np.arctan2(target[1] - p[1], target[0] - p[0]) - p[2]))
+    else:
+        err = _segment_heading_error(task, p)
     if err > task.turn_threshold_rad:
         return LEFT
     if err < -task.turn_threshold_rad:
         return RIGHT
     return FORWARD
+
+
+def _segment_heading_error(task: NavigationTask, pose: FloatArray) -> float:
+    """Heading error toward the current segment: the nearest one (the later one on a tie), or the
+    next one within ``corner_radius_m`` of its first point; the desired heading is the segment's
+    direction turned toward its line, which it rejoins ``approach_m`` ahead."""
+    route, xy = task.route_xy, pose[:2]
+    a, b = route[:-1], route[1:]
+    ab = b - a
+    seg_len = np.linalg.norm(ab, axis=1)
+    t = np.clip(np.einsum("ij,ij->i", xy - a, ab) / np.maximum(seg_len**2, 1e-12), 0.0, 1.0)
+    dist = np.linalg.norm(a + t[:, None] * ab - xy, axis=1)
+    k = int(np.flatnonzero(dist <= dist.min() + 0.05).max())
+    assert task.corner_radius_m is not None
+    if k + 1 < len(seg_len) and np.linalg.norm(xy - b[k]) < task.corner_radius_m:
+        k += 1
+    d = ab[k] / max(seg_len[k], 1e-12)
+    rel = xy - a[k]
+    lateral = float(d[0] * rel[1] - d[1] * rel[0])  # left of the segment's line is positive
+    desired = np.arctan2(d[1], d[0]) - np.arctan2(lateral, task.approach_m)
+    return float(wrap_angle(desired - pose[2]))
 
 
 def _execute(task: NavigationTask, pose: FloatArray, action: int, rng: np.random.Generator) -> FloatArray:
@@ -260,9 +295,10 @@ def record_episodes(
     *,
     perturb_prob: float = 0.2,
     n_stop_views: int = 4,
+    tries: int | None = None,
 ) -> list[Episode]:
     """Record ``n_episodes`` expert runs (module docstring); only successful ones are kept (the paper
-    collects "supervised successful instances"), retrying up to ``3 n_episodes`` times.
+    collects "supervised successful instances"), trying up to ``tries`` (default ``3 n_episodes``) times.
 
     After the expert's ``stop``, up to ``n_stop_views`` more images from poses jittered inside the stop
     radius are added, labelled ``stop`` (the expert would stop there too; one stop per run is too
@@ -272,7 +308,7 @@ def record_episodes(
     if not 0.0 <= perturb_prob < 1.0:
         raise ConfigError(f"perturb_prob ({perturb_prob!r}) must be in [0, 1)")
     out: list[Episode] = []
-    for _ in range(3 * n_episodes):
+    for _ in range(3 * n_episodes if tries is None else tries):
         ep = _expert_episode(task, renderer, rng, perturb_prob, n_stop_views)
         if ep.success:
             out.append(ep)

@@ -14,6 +14,9 @@ posters (:class:`~visnav.sim.world.VisualObject`). Each frame, per polygon:
    projected scale (no aliasing of far posters).
 
 Then optional Gaussian blur (optics) and Gaussian sensor noise (``rng`` passed to :meth:`render`).
+Optionally (both off by default): textured rectangles lying on the floor (:class:`FloorPatch`: mats,
+tiles) and an ``illumination`` gain as a function of the world point each pixel sees (light that
+changes along a corridor), applied before the blur and the noise.
 Walls, floor, ceiling and furniture get mild procedural textures (smoothed noise, drawn once from
 ``texture_seed``), so the images are not piecewise flat.
 
@@ -24,6 +27,7 @@ the image and not occluded; :meth:`CameraRenderer.visible_objects` keeps the wel
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple, cast
 
@@ -39,6 +43,7 @@ FloatArray = NDArray[np.float64]
 
 __all__ = [
     "CameraRenderer",
+    "FloorPatch",
     "ObjectImage",
     "ObjectVisibility",
     "VisibleObject",
@@ -94,6 +99,39 @@ class ObjectImage:
     name: str
     image: NDArray[np.uint8]
     centre_px: FloatArray
+
+
+@dataclass(frozen=True, kw_only=True)
+class FloorPatch:
+    """A textured axis-aligned rectangle lying on the floor (a mat, a tiled area).
+
+    Parameters
+    ----------
+    x_range_m, y_range_m : (float, float)
+        ``(min, max)`` extent in the world frame [m].
+    texture : ndarray of shape (H, W), uint8
+        Texture row ``r`` runs along ``+y`` from ``y_min``, column ``c`` along ``+x`` from ``x_min``.
+    height_m : float, default=0.002
+        Height above the floor (it must win the depth test against the floor itself).
+    """
+
+    x_range_m: tuple[float, float]
+    y_range_m: tuple[float, float]
+    texture: NDArray[np.uint8] = field(repr=False)
+    height_m: float = 0.002
+
+    def __post_init__(self) -> None:
+        (x0, x1), (y0, y1) = self.x_range_m, self.y_range_m
+        if not (np.isfinite([x0, x1, y0, y1]).all() and x1 > x0 and y1 > y0):
+            raise ConfigError(
+                f"floor patch ranges {self.x_range_m!r}, {self.y_range_m!r} must be (min < max)"
+            )
+        tex = np.asarray(self.texture)
+        if tex.ndim != 2 or tex.dtype != np.uint8 or min(tex.shape) < 2:
+            raise ConfigError(
+                f"floor patch texture must be a grey uint8 image (H, W), got {tex.dtype} {tex.shape}"
+            )
+        check_positive("height_m", self.height_m)
 
 
 @dataclass(frozen=True)
@@ -193,6 +231,11 @@ class CameraRenderer:
         Seed of the procedural textures (drawn once here; the per-frame noise uses ``render``'s rng).
     near_m : float, default=0.05
         Near clipping plane.
+    floor_patches : sequence of FloorPatch, default=()
+        Textured rectangles drawn on the floor.
+    illumination : callable or None, default=None
+        ``illumination(points_xyz) -> gain``: for world points ``(N, 3)`` [m], the factor ``(N,)``
+        (>= 0) that multiplies the grey level of the pixel seeing each point; ``None``: uniform light.
 
     Examples
     --------
@@ -214,6 +257,8 @@ class CameraRenderer:
         texture_px_per_m: float = 50.0,
         texture_seed: int = 0,
         near_m: float = 0.05,
+        floor_patches: Sequence[FloorPatch] = (),
+        illumination: Callable[[FloatArray], FloatArray] | None = None,
     ) -> None:
         if not isinstance(world, World):
             raise ConfigError(f"world must be a visnav.sim.world.World, got {type(world).__name__}")
@@ -226,6 +271,12 @@ class CameraRenderer:
         self.texture_px_per_m = check_positive("texture_px_per_m", texture_px_per_m)
         self.texture_seed = texture_seed
         self.near_m = check_positive("near_m", near_m)
+        self.floor_patches = tuple(floor_patches)
+        if not all(isinstance(p, FloorPatch) for p in self.floor_patches):
+            raise ConfigError("floor_patches must be visnav.sim.camera.FloorPatch objects")
+        if illumination is not None and not callable(illumination):
+            raise ConfigError(f"illumination must be callable or None, got {type(illumination).__name__}")
+        self.illumination = illumination
         self._surfaces = self._build_surfaces(np.random.default_rng(texture_seed))
         cam = self.camera
         self._u = ((np.arange(cam.width) - cam.cx) / cam.fx).astype(np.float32)
@@ -261,6 +312,13 @@ class CameraRenderer:
             e2 = np.array([0.0, (hi[1] - lo[1]) / (tex.shape[0] - 1), 0.0])
             p0 = np.array([lo[0], lo[1], furn.height_m])
             out.append(_Surface(corners, p0, e1, e2, up, False, _mip_levels(tex), -1))
+        for patch in self.floor_patches:  # before the posters: _visibility counts those last
+            (px0, px1), (py0, py1), z = patch.x_range_m, patch.y_range_m, patch.height_m
+            corners = np.array([[px0, py0, z], [px1, py0, z], [px1, py1, z], [px0, py1, z]])
+            rows, cols = patch.texture.shape
+            e1 = np.array([(px1 - px0) / (cols - 1), 0.0, 0.0])
+            e2 = np.array([0.0, (py1 - py0) / (rows - 1), 0.0])
+            out.append(_Surface(corners, corners[0], e1, e2, up, False, _mip_levels(patch.texture), -1))
         for i, obj in enumerate(self.world.visual_objects):
             c = obj.corners_xyz()  # TL, TR, BR, BL = texture (0,0), (0,W-1), (H-1,W-1), (H-1,0)
             rows, cols = obj.texture.shape
@@ -334,7 +392,28 @@ class CameraRenderer:
             if image is not None:
                 patch = self._warp_texture(s, R, t, K, float(clipped[:, 2].min()), (u0, v0, u1, v1))
                 image[v0:v1, u0:u1][win] = patch[win]
+        if image is not None and self.illumination is not None:
+            image = self._illuminate(image, inv_z, R, t)
         return image, ids, poster_geom
+
+    def _illuminate(
+        self, image: NDArray[np.uint8], inv_z: NDArray[np.float32], R: FloatArray, t: FloatArray
+    ) -> NDArray[np.uint8]:
+        """Multiply every pixel by ``illumination`` of the world point it sees (vectorised): the point
+        is ``C + z R^T (x_n, y_n, 1)`` with ``C = -R^T t`` the camera centre and ``z = 1 / inv_z``."""
+        assert self.illumination is not None
+        z = 1.0 / np.maximum(inv_z, np.float32(1e-6))
+        Rt = R.T.astype(np.float32)
+        centre = (-R.T @ t).astype(np.float32)
+        pts = np.empty(image.shape + (3,), np.float32)
+        for k in range(3):  # world coordinate k of every pixel's point
+            ray = Rt[k, 0] * self._u[None, :] + Rt[k, 1] * self._v[:, None] + Rt[k, 2]
+            pts[..., k] = centre[k] + z * ray
+        gain = np.asarray(self.illumination(pts.reshape(-1, 3)), dtype=np.float32).reshape(image.shape)
+        if not np.all(np.isfinite(gain)) or gain.min() < 0:
+            raise ConfigError("illumination must return one finite gain >= 0 per point")
+        gain[inv_z <= 0] = 1.0  # pixels that see no surface
+        return cv2.convertScaleAbs(image.astype(np.float32) * gain)
 
     def _warp_texture(
         self, s: _Surface, R: FloatArray, t: FloatArray, K: FloatArray, z_near: float, box: tuple[int, ...]
@@ -367,7 +446,11 @@ class CameraRenderer:
 
         ``rng`` draws the sensor noise (it is not used when ``noise_sigma == 0``).
         """
-        return self.render_with_truth(T_world_robot, rng)[0]
+        if not isinstance(rng, np.random.Generator):
+            raise ConfigError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        image, _, _ = self._rasterise(T_world_robot, textured=True)
+        assert image is not None
+        return self._finish(image, rng)
 
     def render_with_truth(
         self, T_world_robot: ArrayLike, rng: np.random.Generator
