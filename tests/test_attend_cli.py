@@ -53,6 +53,11 @@ def test_train_run_and_eval(tiny, tmp_path):
     assert _run(args) in (0, None)
     run = json.loads((tmp_path / "r" / "metrics.json").read_text())
     assert run["task"] == "door-tiles" and 0 < run["time_ratio_select_over_all"]
+    args = ["attend", "eval", "--small", "--model", str(model), "--runs", "1", "--out", str(tmp_path / "m")]
+    assert _run(args) in (0, None)
+    saved = json.loads((tmp_path / "m" / "metrics.json").read_text())
+    assert set(saved["modes"]) == {"select", "all", "single", "random"}
+    assert saved["modes"]["single"]["mean_extractors_per_step"] == 1.0
     args = [
         "attend",
         "eval",
@@ -113,6 +118,7 @@ def test_train_run_and_eval(tiny, tmp_path):
         (["attend", "eval", "--seeds", "0"], "--seeds (0) must be >= 1"),
         (["attend", "eval", "--runs", "0"], "--runs (0) must be >= 1"),
         (["attend", "train", "--mapping", "both"], "--mapping ('both') must be one of independent, joint"),
+        (["attend", "eval", "--task", "door-tiles", "--model", "m.npz"], "--task and --model exclude"),
     ],
 )
 def test_bad_options_are_one_line_errors(tmp_path, capsys, args, fragment):

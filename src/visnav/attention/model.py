@@ -131,6 +131,9 @@ class AttentionModel:
         path = Path(path)
         if not path.is_file():
             raise DataNotFoundError(f"attention model {path} does not exist (run `visnav attend train`)")
+        with open(path, "rb") as fh:
+            if fh.read(4) != b"PK\x03\x04":  # np.load would otherwise try, and suggest, unpickling
+                raise DataFormatError(path, "not an .npz attention model (`visnav attend train` writes one)")
         try:
             with np.load(path, allow_pickle=False) as z:
                 meta = json.loads(str(z["meta"]))

@@ -14,8 +14,17 @@ ModelOption = Annotated[
 ]
 SmallOption = Annotated[bool, typer.Option("--small", help="Small settings (a quick smoke run).")]
 TaskOption = Annotated[
-    str,
-    typer.Option("--task", help="Task name (poster-door, door-tiles, light-poster), a comma list, or 'all'."),
+    str | None,
+    typer.Option(
+        "--task", help="Task name (poster-door, door-tiles, light-poster), a comma list, or 'all' (default)."
+    ),
+]
+EvalModelOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--model",
+        help="Evaluate this saved model on its task (select, all, single, random) instead of training.",
+    ),
 ]
 OneTaskOption = Annotated[
     str, typer.Option("--task", help="Task name: poster-door, door-tiles or light-poster.")
@@ -133,20 +142,34 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         print_summary(folder, {k: v for k, v in metrics.items() if isinstance(v, int | float | str)})
 
     def _evaluate(
-        task: str, seed: int, seeds: int, out: Path | None, overwrite: bool, small: bool, runs, workers: int
+        task: str | None,
+        model: Path | None,
+        seed: int,
+        seeds: int,
+        out: Path | None,
+        overwrite: bool,
+        small: bool,
+        runs,
+        workers: int,
     ) -> None:
+        from visnav.attention.model import AttentionModel
         from visnav.commands.common import check_out
-        from visnav.errors import ConfigError
+        from visnav.errors import ConfigError, require_file
         from visnav.eval import Report
-        from visnav.pipelines.attend import evaluate_tasks, parse_tasks
+        from visnav.pipelines.attend import evaluate_tasks, parse_tasks, run_model
 
-        names = parse_tasks(task)
+        if model is not None and task is not None:
+            raise ConfigError("--task and --model exclude each other (a model knows its task)")
+        names = parse_tasks(task or "all")
         settings = _settings(small, runs)
         if seeds < 1:
             raise ConfigError(f"--seeds ({seeds}) must be >= 1")
         if workers < 0:
             raise ConfigError(f"--workers ({workers}) must be >= 0")
         check_out(out, "attend-eval", overwrite)
+        loaded = None
+        if model is not None:
+            loaded = AttentionModel.load(require_file(model, "attention model (.npz)", "--model"))
         seed_list = list(range(seed, seed + seeds))
         report = Report("visnav attend eval")
         config = {
@@ -156,19 +179,33 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             "runs": settings.n_runs,
             "workers": workers,
         }
+        if model is not None:
+            config = {"model": str(model), "seed": seed, "small": small, "runs": settings.n_runs}
         with (
             command_run(out, "attend-eval", overwrite=overwrite, seed=seed, config=config) as folder,
-            stages(2) as on_stage,
+            stages(2 if loaded is None else 4) as on_stage,
         ):
-            metrics = evaluate_tasks(
-                folder, names, seed_list, settings, report, workers=workers, on_stage=on_stage
-            )
+            if loaded is None:
+                metrics = evaluate_tasks(
+                    folder, names, seed_list, settings, report, workers=workers, on_stage=on_stage
+                )
+            else:
+                metrics = run_model(
+                    folder,
+                    loaded,
+                    settings,
+                    report,
+                    seed=seed,
+                    modes=("select", "all", "single", "random"),
+                    on_stage=on_stage,
+                )
             report.write(folder / "report.html")
         print_summary(folder, {k: v for k, v in metrics.items() if isinstance(v, int | float | str)})
 
     @attend.command("eval")
     def evaluate(
-        task: TaskOption = "all",
+        task: TaskOption = None,
+        model: EvalModelOption = None,
         seed: SeedOption = 0,
         seeds: SeedsOption = 3,
         out: OutOption = None,
@@ -179,11 +216,12 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
     ) -> None:
         """The benchmark: per task and seed, train, then every method in closed loop (success, 95% CI,
         extractors and time per step); the trade-off figure."""
-        _evaluate(task, seed, seeds, out, overwrite, small, runs, workers)
+        _evaluate(task, model, seed, seeds, out, overwrite, small, runs, workers)
 
     @eval_app.command("attend")
     def eval_attend(
-        task: TaskOption = "all",
+        task: TaskOption = None,
+        model: EvalModelOption = None,
         seed: SeedOption = 0,
         seeds: SeedsOption = 3,
         out: OutOption = None,
@@ -193,4 +231,4 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         workers: WorkersOption = 0,
     ) -> None:
         """Same as `visnav attend eval`."""
-        _evaluate(task, seed, seeds, out, overwrite, small, runs, workers)
+        _evaluate(task, model, seed, seeds, out, overwrite, small, runs, workers)

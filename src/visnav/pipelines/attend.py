@@ -95,6 +95,7 @@ class AttendSettings:
     random_sizes: tuple[int, ...] = (1, 2, 4)
     greedy_sizes: tuple[int, ...] = (2, 3, 4)
     joint: bool = True
+    methods: tuple[str, ...] | None = None
 
     @classmethod
     def small(cls) -> AttendSettings:
@@ -103,8 +104,8 @@ class AttendSettings:
             n_earlier_episodes=1,
             n_candidates=3,
             n_generated=2,
-            n_train_episodes=6,
-            n_val_episodes=2,
+            n_train_episodes=5,
+            n_val_episodes=1,
             max_samples=300,
             max_iter=15,
             joint_iter=10,
@@ -114,10 +115,14 @@ class AttendSettings:
             random_sizes=(),
             greedy_sizes=(),
             joint=False,
+            methods=("select", "all", "single", "random"),
         )
 
     def method_names(self) -> list[str]:
-        """Every method of a unit, in the order they drive in each run (``select`` first)."""
+        """Every method of a unit, in the order they drive in each run (``select`` first); ``methods``
+        (which must start with ``select`` and hold ``all``, ``single`` and ``random``) overrides."""
+        if self.methods is not None:
+            return list(self.methods)
         names = ["select", "select-joint"] if self.joint else ["select"]
         names += [f"select@{h:g}" for h in self.sweep_thresholds if h != self.entropy_threshold]
         names += [f"select@{h:g}g{g:g}" for h in self.sweep_thresholds for g in self.sweep_gains]
@@ -453,25 +458,28 @@ def _pool(units: list[dict[str, Any]], method: str) -> dict[str, Any]:
 
 
 def _summary(methods: dict[str, dict[str, Any]], n_extractors: int) -> dict[str, Any]:
-    """The keys of the issue's claims from pooled methods."""
+    """The keys of the issue's claims from pooled methods (a method not run is left out)."""
     sel, all_ = methods["select"], methods["all"]
+
+    def rate(name: str, key: str = "success_rate") -> float | None:
+        return methods[name][key] if name in methods else None
+
     out = {
         "success_rate": sel["success_rate"],
         "success_rate_all_extractors": all_["success_rate"],
-        "success_rate_random": methods["random"]["success_rate"],
-        "success_rate_single": methods["single"]["success_rate"],
-        "success_rate_greedy": methods["greedy"]["success_rate"],
-        "success_rate_logreg": methods["logreg"]["success_rate"],
+        "success_rate_random": rate("random"),
+        "success_rate_single": rate("single"),
+        "success_rate_greedy": rate("greedy"),
+        "success_rate_logreg": rate("logreg"),
+        "success_rate_joint": rate("select-joint"),
+        "success_rate_all_extractors_joint": rate("all-joint"),
         "mean_extractors_per_step": sel["mean_extractors_per_step"],
-        "mean_extractors_per_step_random": methods["random"]["mean_extractors_per_step"],
+        "mean_extractors_per_step_random": rate("random", "mean_extractors_per_step"),
+        "mean_extractors_per_step_joint": rate("select-joint", "mean_extractors_per_step"),
         "n_extractors": n_extractors,
         "time_ratio_select_over_all": sel["seconds_per_step"] / max(all_["seconds_per_step"], 1e-12),
     }
-    if "select-joint" in methods:
-        out["success_rate_joint"] = methods["select-joint"]["success_rate"]
-        out["success_rate_all_extractors_joint"] = methods["all-joint"]["success_rate"]
-        out["mean_extractors_per_step_joint"] = methods["select-joint"]["mean_extractors_per_step"]
-    return out
+    return {k: v for k, v in out.items() if v is not None}
 
 
 def _claims(tasks: dict[str, dict[str, Any]]) -> dict[str, Any]:
@@ -613,13 +621,17 @@ def run_model(
     *,
     seed: int = 0,
     n_runs: int | None = None,
+    modes: Sequence[str] = ("select", "all"),
     on_stage: StageCallback = ignore_stage,
 ) -> dict[str, Any]:
-    """Closed-loop runs of a saved model on its task: the selector against all extractors."""
+    """Closed-loop runs of a saved model on its task: the selector against all extractors (and, in
+    ``modes``, the single extractor of largest information gain and random extractors of the
+    selector's mean number)."""
     spec = task_spec(model.task) if model.task else task_spec("poster-door")
     runs = settings.n_runs if n_runs is None else n_runs
     recs: dict[str, dict[str, float]] = {}
-    for mode in ("select", "all"):
+    select_size = 1.0
+    for mode in modes:
         on_stage(f"closed loop: {mode}")
         wins = steps = n_ext = 0
         secs = 0.0
@@ -627,13 +639,15 @@ def run_model(
             variant = sample_variant(
                 spec, _rng(seed, 7, run), max_steps=settings.max_steps, choices=run_choices(spec, run)
             )
+            kw: dict[str, Any] = {}
+            if mode == "random":
+                kw = {
+                    "random_size": float(np.clip(select_size, 1.0, model.n_extractors)),
+                    "rng": _rng(seed, 9, run),
+                }
+            policy = _selector(model, settings, "subset" if mode == "single" else mode, **kw)
             log = _RunLog()
-            res = run_closed_loop(
-                variant.task,
-                variant.renderer(),
-                log.wrap(_selector(model, settings, mode)),
-                _rng(seed, 8, run),
-            )
+            res = run_closed_loop(variant.task, variant.renderer(), log.wrap(policy), _rng(seed, 8, run))
             wins += int(res.success)
             steps += len(log.steps)
             n_ext += sum(len(s.selected) for s in log.steps)
@@ -643,6 +657,8 @@ def run_model(
             "mean_extractors_per_step": n_ext / max(steps, 1),
             "seconds_per_step": secs / max(steps, 1),
         }
+        if mode == "select":
+            select_size = recs[mode]["mean_extractors_per_step"]
     metrics = {
         "task": spec.name,
         "success_rate": recs["select"]["success_rate"],
@@ -655,6 +671,9 @@ def run_model(
         "seed": seed,
         "n_runs": runs,
     }
+    for mode, key in (("random", "success_rate_random"), ("single", "success_rate_single")):
+        if mode in recs:
+            metrics[key] = recs[mode]["success_rate"]
     save_json(folder / "metrics.json", metrics)
     report.add_section("Visual attention: closed loop of a saved model", f"Task {spec.name}, {runs} runs.")
     report.add_metrics({k: v for k, v in metrics.items() if isinstance(v, int | float | str)})

@@ -1,0 +1,72 @@
+"""Choose the selector's thresholds on the tune seeds (docs/evaluation.md, "Visual attention").
+
+Runs ``visnav attend eval``'s units on the *tune* seeds (default 100 and 101, never the reported
+seeds 0-2) with a grid of entropy thresholds ``H_th`` and gain thresholds ``g``
+(``select@H`` / ``select@HgG``), prints per configuration the pooled success, extractors per step
+and time per step relative to all extractors, and the rule's choice: the configuration of least
+time per step whose success is within ``--margin`` (default 0.03) of all extractors' on the tune
+seeds (if none, the one of highest success).
+
+Run: ``nice -n 5 .venv/bin/python benchmarks/attention_tune.py [--seeds 100,101] [--runs 12]
+[--workers 2] [--out runs/attend-tune]``; it writes the run folder of ``visnav attend eval``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+from pathlib import Path
+
+from visnav.eval import Report
+from visnav.pipelines.attend import AttendSettings, evaluate_tasks
+from visnav.sim.attention_worlds import TASKS
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="100,101")
+    ap.add_argument("--runs", type=int, default=12)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--margin", type=float, default=0.03)
+    ap.add_argument("--thresholds", default="0.45,0.6,0.8,1.0")
+    ap.add_argument("--gains", default="0.05,0.1")
+    ap.add_argument("--out", type=Path, default=Path("runs/attend-tune"))
+    args = ap.parse_args()
+    thresholds = tuple(float(v) for v in args.thresholds.split(","))
+    gains = tuple(float(v) for v in args.gains.split(","))
+    settings = replace(
+        AttendSettings(),
+        n_runs=args.runs,
+        sweep_thresholds=thresholds,
+        sweep_gains=gains,
+        random_sizes=(1, 2, 3),
+        greedy_sizes=(2, 3),
+    )
+    args.out.mkdir(parents=True, exist_ok=True)
+    seeds = [int(s) for s in args.seeds.split(",")]
+    report = Report("attention tune")
+    metrics = evaluate_tasks(args.out, list(TASKS), seeds, settings, report, workers=args.workers)
+    all_ = metrics["methods"]["all"]
+    print(f"seeds={seeds} runs_per_unit={args.runs} all_success={all_['success_rate']:.3f}")
+    rows = []
+    for name, v in metrics["methods"].items():
+        if not name.startswith("select") or "joint" in name:
+            continue
+        ratio = v["seconds_per_step"] / all_["seconds_per_step"]
+        per_task = {t: m["methods"][name]["success_rate"] for t, m in metrics["tasks"].items()}
+        rows.append((name, v["success_rate"], v["mean_extractors_per_step"], ratio, per_task))
+        tasks = " ".join(f"{t}={s:.2f}" for t, s in per_task.items())
+        print(
+            f"{name:18s} success={v['success_rate']:.3f} extractors={v['mean_extractors_per_step']:.2f} "
+            f"time_ratio={ratio:.3f} {tasks}"
+        )
+    for name in ("all", "random", "single", "greedy", "logreg", "all-joint", "select-joint"):
+        v = metrics["methods"][name]
+        print(f"{name:18s} success={v['success_rate']:.3f} extractors={v['mean_extractors_per_step']:.2f}")
+    ok = [r for r in rows if r[1] >= all_["success_rate"] - args.margin]
+    choice = min(ok, key=lambda r: r[3]) if ok else max(rows, key=lambda r: r[1])
+    print(f"choice={choice[0]} success={choice[1]:.3f} time_ratio={choice[3]:.3f} within_margin={bool(ok)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,94 @@
+"""Pooling of the attention benchmark: per-method figures, 95 % intervals, the claims, run design."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.stats import binomtest
+
+from visnav.errors import ConfigError
+from visnav.pipelines.attend import AttendSettings, parse_tasks, pool_units, run_choices
+from visnav.sim.attention_worlds import TASKS
+
+SETTINGS = replace(
+    AttendSettings.small(),
+    n_runs=4,
+    sweep_thresholds=(0.9,),
+    random_sizes=(1,),
+    greedy_sizes=(2,),
+    joint=True,
+    methods=None,
+)
+
+
+def _unit(task, seed, success, n_ext=3, rng=None):
+    """A fake unit result: every method with 4 runs of 10 steps; ``success[m]`` wins out of 4."""
+    rng = rng or np.random.default_rng(seed)
+    methods = {}
+    for m in SETTINGS.method_names():
+        k = success.get(m, 2)
+        per_step = {"all": n_ext, "all-joint": n_ext, "logreg": n_ext, "single": 1}.get(m, 2)
+        secs = 1e-3 * per_step
+        methods[m] = {
+            "success": [True] * k + [False] * (4 - k),
+            "steps": [10] * 4,
+            "extractors": [10 * per_step] * 4,
+            "seconds": [10 * secs] * 4,
+            "collided": [False] * 4,
+        }
+    return {
+        "task": task,
+        "seed": seed,
+        "methods": methods,
+        "extractor_seconds": list(rng.random(n_ext)),
+        "extractor_calls": [5] * n_ext,
+        "n_extractors": n_ext,
+        "extractors": [f"e{i}" for i in range(n_ext)],
+        "validation": {},
+        "train_seconds": 1.0,
+        "traces": [],
+    }
+
+
+def test_pooling_and_claims():
+    good = {"select": 4, "all": 4, "random": 1, "single": 1}
+    weak = {"select": 2, "all": 4, "random": 4, "single": 4}
+    units = [_unit("poster-door", s, good) for s in (0, 1)] + [_unit("door-tiles", s, weak) for s in (0, 1)]
+    m = pool_units(units, SETTINGS)
+    t = m["tasks"]["poster-door"]
+    assert t["success_rate"] == 1.0 and t["success_rate_random"] == 0.25 and t["success_rate_single"] == 0.25
+    sel = t["methods"]["select"]
+    ci = binomtest(8, 8).proportion_ci(0.95, method="wilson")
+    assert sel["success_ci95"] == pytest.approx([ci.low, ci.high])
+    assert sel["n_runs"] == 8 and sel["success_rate_per_seed"] == [1.0, 1.0]
+    assert sel["mean_extractors_per_step"] == 2.0 and t["methods"]["all"]["mean_extractors_per_step"] == 3.0
+    assert t["time_ratio_select_over_all"] == pytest.approx(2.0 / 3.0)
+    # over all tasks: 12 of 16 for select
+    assert m["success_rate"] == pytest.approx(12 / 16) and m["n_extractors"] == 3
+    claims = m["claims"]
+    assert claims["select_within_5_points_of_all"] == {"poster-door": True, "door-tiles": False}
+    assert claims["random_and_single_15_points_below_all"] == {"poster-door": True, "door-tiles": False}
+    assert claims["n_tasks_random_and_single_15_points_below_all"] == 1
+    assert claims["select_time_at_most_40_percent_of_all"]["poster-door"] is False  # 2/3 > 0.4
+    assert claims["all_met"] is False
+    assert set(t["extractor_ms"]) == {"0:e0", "1:e1", "2:e2"}
+
+
+def test_run_design_and_task_names():
+    two = TASKS["poster-door"]
+    assert [run_choices(two, r) for r in range(5)] == [
+        ("left", "left"),
+        ("left", "right"),
+        ("right", "left"),
+        ("right", "right"),
+        ("left", "left"),
+    ]
+    assert [run_choices(TASKS["door-tiles"], r) for r in range(3)] == [("left",), ("right",), ("left",)]
+    assert parse_tasks("all") == list(TASKS)
+    assert parse_tasks("door-tiles, light-poster") == ["door-tiles", "light-poster"]
+    with pytest.raises(ConfigError, match="--task"):
+        parse_tasks("door-tiles,fly")
+    names = SETTINGS.method_names()
+    assert names[0] == "select" and "select@0.9" in names and "random-1" in names and "greedy-2" in names
