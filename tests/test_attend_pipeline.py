@@ -92,3 +92,37 @@ def test_run_design_and_task_names():
         parse_tasks("door-tiles,fly")
     names = SETTINGS.method_names()
     assert names[0] == "select" and "select@0.9" in names and "random-1" in names and "greedy-2" in names
+
+
+def test_shared_renders_change_nothing():
+    """Two methods of a run share images while their actions agree; what each sees is unchanged."""
+    from visnav.pipelines.attend import _rng, _SharedRenders
+    from visnav.sim.attention_episodes import run_closed_loop
+    from visnav.sim.attention_worlds import sample_variant
+
+    v = sample_variant(TASKS["door-tiles"], _rng(5, 1), max_steps=12)
+    start = v.task.start_pose(_rng(5, 2))
+    actions = [0, 0, 1, 0, 2, 0, 0, 0, 1, 1, 0, 0]
+
+    seen: dict[str, list[int]] = {}
+
+    def policy(seq, name):
+        it = iter(seq)
+        seen[name] = []
+
+        def act(image):
+            seen[name].append(int(image.astype(np.int64).sum()))
+            return next(it)
+
+        return act
+
+    plain = run_closed_loop(v.task, v.renderer(), policy(actions, "plain"), _rng(5, 3), start_pose=start)
+    shared = _SharedRenders(v.renderer())
+    first = run_closed_loop(v.task, shared, policy(actions, "first"), _rng(5, 3), start_pose=start)
+    n_cached = len(shared._cache)
+    other = [0, 0, 1, 0, 1] + actions[5:]  # agrees for five steps, then differs
+    second = run_closed_loop(v.task, shared, policy(other, "second"), _rng(5, 3), start_pose=start)
+    alone = run_closed_loop(v.task, v.renderer(), policy(other, "alone"), _rng(5, 3), start_pose=start)
+    assert np.array_equal(plain.poses, first.poses) and np.array_equal(second.poses, alone.poses)
+    assert seen["plain"] == seen["first"] and seen["second"] == seen["alone"]
+    assert n_cached < len(shared._cache) < 2 * n_cached  # the first five images were shared

@@ -311,6 +311,28 @@ def _policy(trained: TrainedTask, settings: AttendSettings, name: str, random_si
     raise ConfigError(f"unknown method {name!r}")
 
 
+class _SharedRenders:
+    """A renderer that remembers its images within one run: the methods of a run start from the same
+    pose with the same noise stream, so while their actions agree they see the same images. The key
+    is the pose and the generator's state; a hit returns the image and sets the generator to the
+    state the render left it in, so every method sees exactly what it would have seen alone."""
+
+    def __init__(self, renderer: CameraRenderer) -> None:
+        self.renderer = renderer
+        self._cache: dict[tuple, tuple[np.ndarray, dict]] = {}
+
+    def render(self, pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        state = rng.bit_generator.state
+        key = (np.asarray(pose, dtype=float).tobytes(), repr(state))
+        if key in self._cache:
+            image, after = self._cache[key]
+            rng.bit_generator.state = after
+            return image
+        image = self.renderer.render(pose, rng)
+        self._cache[key] = (image, rng.bit_generator.state)
+        return image
+
+
 @dataclass
 class _RunLog:
     steps: list[StepResult] = field(default_factory=list)
@@ -377,7 +399,7 @@ def _closed_loop(
         variant = sample_variant(
             spec, _rng(seed, task_id, 3, run), max_steps=settings.max_steps, choices=run_choices(spec, run)
         )
-        renderer = variant.renderer()
+        renderer = _SharedRenders(variant.renderer())
         start = variant.task.start_pose(_rng(seed, task_id, 4, run))
         select_size = 1.0
         for name in names:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -46,6 +47,12 @@ __all__ = [
     "record_episodes",
     "run_closed_loop",
 ]
+
+class Renders(Protocol):
+    """What a closed loop needs of a camera: ``render(T_world_robot, rng) -> image`` (H, W) uint8."""
+
+    def render(self, T_world_robot: ArrayLike, rng: np.random.Generator) -> NDArray[np.uint8]: ...
+
 
 #: The discrete actions, in code order.
 ACTIONS: tuple[str, ...] = ("forward", "left", "right", "stop")
@@ -368,7 +375,7 @@ class ClosedLoopResult:
 
 def run_closed_loop(
     task: NavigationTask,
-    renderer: CameraRenderer,
+    renderer: Renders,
     policy: Callable[[NDArray[np.uint8]], int],
     rng: np.random.Generator,
     *,
