@@ -26,7 +26,7 @@ from visnav.errors import ConfigError
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-__all__ = ["LogisticPolicy", "greedy_subsets", "subset_agreement"]
+__all__ = ["LogisticPolicy", "calibrate_bandwidths", "greedy_subsets", "subset_agreement"]
 
 
 def _raw_log_kernels(model: AttentionModel, val_states: list[FloatArray]) -> list[FloatArray]:
@@ -51,6 +51,43 @@ def subset_agreement(
     prior = selector._onehot.mean(axis=0)
     p = selector._tempered(w @ selector._onehot, sw, n_eff, prior)
     return float(np.mean(np.argmax(p, axis=1) == np.asarray(val_actions)))
+
+
+def calibrate_bandwidths(
+    model: AttentionModel,
+    val_features: list[FloatArray],
+    val_actions: IntArray,
+    *,
+    scales: Sequence[float] = (1.0, 1.5, 2.0, 3.0, 4.0),
+    prior_weight: float = 2.0,
+) -> tuple[AttentionModel, FloatArray]:
+    """Each extractor's kernel bandwidth scaled by the factor of ``scales`` whose posterior
+    ``P_U(a | s_i)`` (the selector's, one extractor) has the least log loss on the validation
+    instances. The mapping matrices are fitted on the training instances themselves, which makes
+    their posteriors over-confident on new images; the entropy threshold needs calibrated ones.
+
+    Returns a copy of the model with the new bandwidths, and the chosen scales (n,)."""
+    from dataclasses import replace
+
+    if not scales or min(scales) <= 0:
+        raise ConfigError(f"scales ({scales!r}) must be positive numbers")
+    val_states = [model.map_features(i, X) for i, X in enumerate(val_features)]
+    selector = AttentionSelector(model, mode="all", prior_weight=prior_weight)
+    raw = _raw_log_kernels(model, val_states)
+    y = np.asarray(val_actions)
+    prior = selector._onehot.mean(axis=0)
+    chosen = np.ones(model.n_extractors)
+    for i, r in enumerate(raw):
+        losses = []
+        for scale in scales:
+            logk = r / scale**2
+            w = np.exp(logk - logk.max(axis=1, keepdims=True))
+            sw = w.sum(axis=1)
+            n_eff = sw * sw / np.einsum("vn,vn->v", w, w)
+            p = selector._tempered(w @ selector._onehot, sw, n_eff, prior)
+            losses.append(-np.mean(np.log(np.maximum(p[np.arange(len(y)), y], 1e-12))))
+        chosen[i] = scales[int(np.argmin(losses))]
+    return replace(model, bandwidths=model.bandwidths * chosen), chosen
 
 
 def greedy_subsets(

@@ -128,6 +128,10 @@ class AttentionSelector:
     gain_threshold : float, default=0.0
         Stop selecting, too, when the best expected entropy is not below the current one by more
         than this [nats] (no extractor promises information; 0: the paper's rule alone).
+    change_threshold : float, default=0.0
+        Stop selecting, too, once something is observed, when no extractor of the shortlist is
+        expected to change the decision ``argmax P_C(a | S_o)`` with at least this probability (the
+        same outcomes as the expected entropy; 0: the paper's rule alone).
     subset : sequence of int or None
         The extractors of ``mode="subset"`` (default: the largest information gain alone).
     random_size : float or None
@@ -152,6 +156,7 @@ class AttentionSelector:
         n_voters: int = 96,
         shortlist: int = 4,
         gain_threshold: float = 0.0,
+        change_threshold: float = 0.0,
         subset: Sequence[int] | None = None,
         random_size: float | None = None,
         rng: np.random.Generator | None = None,
@@ -183,6 +188,10 @@ class AttentionSelector:
         self.n_voters = n_voters
         self.shortlist = shortlist
         self.gain_threshold = gain_threshold
+        self.change_threshold = change_threshold
+        self._current_action = -1
+        self._last_change = np.zeros(0)
+        self._best_change = 1.0
         self.subset = tuple(chosen)
         self.random_size = random_size
         self.rng = rng if rng is not None else np.random.default_rng(0)
@@ -333,6 +342,7 @@ class AttentionSelector:
         n_eff = sw * sw / np.maximum(np.einsum("ctm,ctm->ct", joint, joint), 1e-300)
         p = self._tempered(joint @ self._onehot[sub], np.maximum(sw, 1e-300), n_eff, self._prior(idx))
         h = -np.sum(p * np.log(np.maximum(p, _EPS)), axis=2)  # (C, T)
+        self._last_change = (np.argmax(p, axis=2) != self._current_action) @ w[:t] / w[:t].sum()
         return (h @ w[:t]) / w[:t].sum()
 
     # ----------------------------------------------------------------- loop
@@ -395,6 +405,8 @@ class AttentionSelector:
                 p = self._posterior_raw(raw, idx, 0)
                 entropies.append(entropy(p))
                 continue
+            self._current_action = int(np.argmax(p))
+            self._best_change = 1.0
             if len(order) == m.n_extractors:
                 # every extractor has been run: on C_U = U they are taken in the order of their
                 # ranking on U (no expectation needed, each costs nothing more to observe)
@@ -404,6 +416,8 @@ class AttentionSelector:
                 pick, expected = self._pick(raw[idx], idx, observed, remaining, key)
             if self.gain_threshold > 0 and entropies[-1] - expected < self.gain_threshold:
                 break
+            if self.change_threshold > 0 and observed and self._best_change < self.change_threshold:
+                break  # no extractor is likely to change the decision
             raw += self._sq_kernel(pick, substate(pick))
             observed.append(pick)
             if pick not in order:
@@ -448,6 +462,7 @@ class AttentionSelector:
         short = sorted(remaining, key=lambda i: local[i])[: self.shortlist]
         expected = self._expected_raw(raw_idx, idx, len(observed), short)
         j = int(np.argmin(expected))
+        self._best_change = float(np.max(self._last_change))
         return short[j], float(expected[j])
 
     def _result(self, p, selected, entropies, n_instances, used_all, seconds, t0) -> StepResult:

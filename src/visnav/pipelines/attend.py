@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from visnav.attention.baselines import LogisticPolicy, greedy_subsets
+from visnav.attention.baselines import LogisticPolicy, calibrate_bandwidths, greedy_subsets
 from visnav.attention.extractors import FeatureExtractor, fixed_bank, generate_extractors
 from visnav.attention.model import AttentionLearner, AttentionModel
 from visnav.attention.selector import AttentionSelector, StepResult
@@ -78,7 +78,7 @@ class AttendSettings:
     n_train_episodes: int = 20
     n_val_episodes: int = 6
     n_components: int = 3
-    max_samples: int = 700
+    max_samples: int = 1000
     max_iter: int = 40
     joint_iter: int = 40
     entropy_threshold: float = 0.6
@@ -87,6 +87,7 @@ class AttendSettings:
     count_threshold: int = 2
     support_radius: float = 2.0
     gain_threshold: float = 0.0
+    change_threshold: float = 0.0
     logreg_c: float = 0.1
     n_runs: int = 20
     max_steps: int = 90
@@ -95,6 +96,7 @@ class AttendSettings:
     random_sizes: tuple[int, ...] = (1, 2, 4)
     greedy_sizes: tuple[int, ...] = (2, 3, 4)
     joint: bool = True
+    calibrate: bool = True
     methods: tuple[str, ...] | None = None
 
     @classmethod
@@ -233,6 +235,15 @@ def train_task(
         model, model_joint = learner.fit_both(data)
     else:
         model, model_joint = learner.fit_data(data), None
+    scales = np.ones(model.n_extractors)
+    if settings.calibrate:
+        model, scales = calibrate_bandwidths(
+            model, val_data.features, val_data.actions, prior_weight=settings.prior_weight
+        )
+        if model_joint is not None:
+            model_joint, _ = calibrate_bandwidths(
+                model_joint, val_data.features, val_data.actions, prior_weight=settings.prior_weight
+            )
     max_size = max([1, *settings.greedy_sizes, min(4, len(bank))])
     order, scores = greedy_subsets(
         model,
@@ -245,6 +256,7 @@ def train_task(
     sizes, agree = _replay(_selector(model, settings, "select"), val)
     validation = {
         "greedy_order": [bank[i].name for i in order],
+        "bandwidth_scales": scales.tolist(),
         "greedy_accuracy": scores,
         "select_accuracy": agree,
         "select_mean_extractors": sizes,
@@ -278,6 +290,7 @@ def _selector(model: AttentionModel, settings: AttendSettings, mode: str, **kw) 
         count_threshold=settings.count_threshold,
         support_radius=settings.support_radius,
         gain_threshold=kw.pop("gain_threshold", settings.gain_threshold),
+        change_threshold=kw.pop("change_threshold", settings.change_threshold),
         **kw,
     )
 

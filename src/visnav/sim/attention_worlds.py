@@ -226,7 +226,7 @@ def _to_uint8(img: FloatArray) -> NDArray[np.uint8]:
     return np.clip(img + 0.5, 0, 255).astype(np.uint8)
 
 
-def striped_poster(rng: np.random.Generator, size_px: int = 96, period_px: int = 8) -> NDArray[np.uint8]:
+def striped_poster(rng: np.random.Generator, size_px: int = 96, period_px: int = 12) -> NDArray[np.uint8]:
     """Vertical stripes around the wall grey (contrast +-50), mean grey ``WALL_GREY``."""
     cols = np.arange(size_px)
     stripes = np.where((cols // (period_px // 2)) % 2 == 0, 50.0, -50.0)[None, :].repeat(size_px, 0)
@@ -236,7 +236,7 @@ def striped_poster(rng: np.random.Generator, size_px: int = 96, period_px: int =
 def blotched_poster(rng: np.random.Generator, size_px: int = 96) -> NDArray[np.uint8]:
     """Smooth blotches (no fine texture) of the same mean grey as the striped poster."""
     blot = _smooth_noise(rng, (size_px, size_px), size_px / 10.0)
-    img = np.clip(40.0 * (blot - blot.mean()) + 3.0 * rng.standard_normal((size_px, size_px)), -165, 80)
+    img = np.clip(30.0 * (blot - blot.mean()) + 3.0 * rng.standard_normal((size_px, size_px)), -165, 80)
     return _to_uint8(WALL_GREY + img - img.mean())
 
 
@@ -462,17 +462,18 @@ def sample_variant(
 def _junction_panels(
     cue: str, junction: _Junction, side: int, w: float, rng: np.random.Generator, first_id: int
 ) -> list[VisualObject]:
-    """The target and the distractor on the far wall of a junction, left and right of its centre."""
+    """The target and the distractor on the far wall of a junction, 0.35 m left and right of its
+    centre (in view from the junction's centre, where the expert turns)."""
     d = junction.arrival
     left = _rot90(d)
     normal = float(np.arctan2(-d[1], -d[0]))
     out = []
     for k, s in enumerate((1, -1)):
         target = s == side
-        centre = junction.centre + d * (w - 0.01) + left * (0.45 * s)
+        centre = junction.centre + d * (w - 0.01) + left * (0.35 * s)
         if cue == "poster":
             tex = striped_poster(rng) if target else blotched_poster(rng)
-            size, z = (0.5, 0.5), 1.25
+            size, z = (0.45, 0.45), 1.15
             name = "striped-poster" if target else "blotched-poster"
         else:
             tex = door_texture(rng, dark=target)
