@@ -12,9 +12,9 @@ Seed 000, third paper, "Feature Extractor Selection": at every step the robot
    taken with the instances' posterior weights given ``S_o``, computed from the supervised data
    only, before the extractor is run); when all are used and ``C_U != U``, starts again with
    ``C_U = U`` (the extractors already run are not run again). To keep this cheap (our choice):
-   with nothing observed the expected entropies depend on ``C_U`` only; they are computed once
-   per subset ``U_j`` and mixed by size for a ``C_U`` of several subsets; after the first pick
-   they are computed for a ``shortlist`` of the remaining extractors, those best on ``C_U``;
+   with nothing observed the expected entropies depend on ``C_U`` only and are computed once per
+   instance set; after the first pick they are computed for a ``shortlist`` of the remaining
+   extractors, those best on ``C_U``;
    optionally (``gain_threshold``) the loop also stops when no extractor is expected to lower
    the entropy by that much;
 4. acts with ``argmax_a P_C(a | S_o)``.
@@ -202,7 +202,6 @@ class AttentionSelector:
         self._subset_starts = np.searchsorted(model.subsets[self._by_subset], np.arange(model.n_subsets))
         self._dims = np.array([s.shape[1] for s in model.states])
         self._ranking: dict[tuple[int, ...], FloatArray] = {}
-        self._subset_table: FloatArray | None = None
         self._priors: dict[tuple[int, int, int], FloatArray] = {}
         self._instance_sets: dict[tuple[int, ...], IntArray] = {}
         self.reset()
@@ -410,7 +409,9 @@ class AttentionSelector:
             if len(order) == m.n_extractors:
                 # every extractor has been run: on C_U = U they are taken in the order of their
                 # ranking on U (no expectation needed, each costs nothing more to observe)
-                ranking = self._ranking.setdefault(key, self._local_ranking(key))
+                if key not in self._ranking:
+                    self._ranking[key] = self._local_ranking(idx)
+                ranking = self._ranking[key]
                 pick, expected = min(remaining, key=lambda i: ranking[i]), -np.inf
             else:
                 pick, expected = self._pick(raw[idx], idx, observed, remaining, key)
@@ -428,24 +429,12 @@ class AttentionSelector:
         used_all = len(idx) == len(self._all)
         return self._result(p, tuple(order), tuple(entropies), len(idx), used_all, seconds, t0)
 
-    def _local_ranking(self, key: tuple[int, ...]) -> FloatArray:
-        """Expected entropy of each extractor on ``C_U`` with nothing observed, approximated by the
-        size-weighted mean over its subsets ``U_j`` of the value on ``U_j`` alone (computed once per
-        subset): the first pick and the shortlist."""
-        m = self.model
-        if self._subset_table is None:
-            every = list(range(m.n_extractors))
-            table = np.zeros((m.n_subsets, m.n_extractors))
-            for j in range(m.n_subsets):
-                members = np.flatnonzero(m.subsets == j)
-                table[j] = self._expected_raw(np.zeros(len(members)), members, 0, every, widen=4)
-            self._subset_table = table
-        sizes = np.bincount(m.subsets, minlength=m.n_subsets).astype(float)
-        if key != (-1,):
-            weights = np.zeros(m.n_subsets)
-            weights[list(key)] = sizes[list(key)]
-            sizes = weights
-        return sizes @ self._subset_table / sizes.sum()
+    def _local_ranking(self, idx: IntArray) -> FloatArray:
+        """Expected entropy of every extractor on the instances ``idx`` with nothing observed (it
+        depends on ``C_U`` only: computed once per instance set), from ``2 n_expect`` outcomes and
+        ``2 n_voters`` voters drawn from ``C_U``."""
+        every = list(range(self.model.n_extractors))
+        return self._expected_raw(np.zeros(len(idx)), idx, 0, every, widen=2)
 
     def _pick(
         self, raw_idx: FloatArray, idx: IntArray, observed: list[int], remaining: list[int], key
@@ -454,7 +443,7 @@ class AttentionSelector:
         best on ``C_U`` alone (:meth:`_local_ranking`), and that entropy; the first pick is the best
         on ``C_U`` alone."""
         if key not in self._ranking:
-            self._ranking[key] = self._local_ranking(key)
+            self._ranking[key] = self._local_ranking(idx)
         local = self._ranking[key]
         if not observed:
             k = min(remaining, key=lambda i: local[i])

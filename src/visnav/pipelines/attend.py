@@ -408,6 +408,7 @@ def _closed_loop(
     ext_seconds = np.zeros(n)
     ext_counts = np.zeros(n, np.int64)
     traces: list[dict[str, Any]] = []
+    policies: dict[str, Any] = {}
     for run in range(settings.n_runs):
         variant = sample_variant(
             spec, _rng(seed, task_id, 3, run), max_steps=settings.max_steps, choices=run_choices(spec, run)
@@ -417,7 +418,13 @@ def _closed_loop(
         select_size = 1.0
         for name in names:
             log = _RunLog()
-            policy = _policy(trained, settings, name, select_size, _rng(seed, task_id, 5, run))
+            if name not in policies:  # one policy per method and unit: its caches last over the runs
+                policies[name] = _policy(trained, settings, name, select_size, None)
+            policy = policies[name]
+            if name == "random" or name.startswith("random-"):
+                size = select_size if name == "random" else float(name.split("-")[1])
+                policy.random_size = float(np.clip(size, 1.0, n))
+                policy.rng = _rng(seed, task_id, 5, run)
             res = run_closed_loop(
                 variant.task, renderer, log.wrap(policy), _rng(seed, task_id, 6, run), start_pose=start
             )
