@@ -126,3 +126,42 @@ def test_shared_renders_change_nothing():
     assert np.array_equal(plain.poses, first.poses) and np.array_equal(second.poses, alone.poses)
     assert seen["plain"] == seen["first"] and seen["second"] == seen["alone"]
     assert n_cached < len(shared._cache) < 2 * n_cached  # the first five images were shared
+
+
+def test_tradeoff_figure_plots_the_pooled_figures(monkeypatch, tmp_path):
+    """Each curve point is a method's mean over seeds (x: extractors or ms per step, y: success), its
+    error bar the standard deviation of the per-seed success; selection's curve holds the swept H_th."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import visnav.eval
+    from visnav.pipelines.attend_plots import plot_tradeoff
+
+    figs = []
+    real = visnav.eval.save_figure
+
+    def keep(path, fig, **kw):
+        figs.append(fig)
+        return real(path, fig, **kw)
+
+    monkeypatch.setattr(visnav.eval, "save_figure", keep)
+    units = [
+        _unit("poster-door", 0, {"select": 4, "select@0.9": 1, "all": 4}),
+        _unit("poster-door", 1, {"select": 2, "select@0.9": 1, "all": 3}),
+    ]
+    m = pool_units(units, SETTINGS)
+    out = plot_tradeoff(tmp_path / "t.png", m, SETTINGS)
+    assert out.is_file() and len(figs) == 1
+    ax_ext, ax_time = figs[0].axes[0], figs[0].axes[1]  # first row: poster-door
+    for ax in (ax_ext, ax_time):
+        sel = next(c for c in ax.containers if c.get_label() == "selection (H_th swept)")
+        x, y = sel.lines[0].get_xdata(), sel.lines[0].get_ydata()
+        # select@0.9 and select: both 2 extractors (2 ms) per step
+        assert list(x) == pytest.approx([2.0, 2.0])
+        assert sorted(y) == pytest.approx([0.25, 0.75])
+        segs = sel.lines[2][0].get_segments()
+        spans = sorted(float(s[1][1] - s[0][1]) for s in segs)
+        assert spans == pytest.approx([0.0, 2 * 0.25])  # std of (1.0, 0.5) is 0.25; of (0.25, 0.25) 0
+        allx = next(c for c in ax.containers if c.get_label() == "all extractors")
+        assert allx.lines[0].get_ydata()[0] == pytest.approx(7 / 8)
+        assert allx.lines[0].get_xdata()[0] == pytest.approx(3.0)

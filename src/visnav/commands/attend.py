@@ -7,7 +7,17 @@ from typing import Annotated
 
 import typer
 
-from visnav.commands.common import OutOption, OverwriteOption, SeedOption, command_run, print_summary, stages
+from visnav.commands.common import (
+    LogOption,
+    OutOption,
+    OverwriteOption,
+    RerunOption,
+    SeedOption,
+    check_log,
+    command_run,
+    print_summary,
+    stages,
+)
 
 ModelOption = Annotated[
     Path, typer.Option("--model", help="Attention model file written by `visnav attend train`.")
@@ -72,6 +82,8 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         overwrite: OverwriteOption = False,
         small: SmallOption = False,
         mapping: MappingOption = "independent",
+        log: LogOption = None,
+        rerun: RerunOption = None,
     ) -> None:
         """Generate extractors on an earlier task, learn a task's mapping matrices and subsets; save."""
         from visnav.attention.model import MAPPINGS
@@ -83,6 +95,7 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         spec = task_spec(task)
         if mapping not in MAPPINGS:
             raise ConfigError(f"--mapping ({mapping!r}) must be one of {', '.join(MAPPINGS)}")
+        check_log(log, rerun)
         settings = _settings(small, None)
         if mapping == "joint":
             from dataclasses import replace
@@ -90,7 +103,9 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             settings = replace(settings, joint=True)
         config = {"task": task, "small": small, "mapping": mapping}
         with (
-            command_run(out, "attend-train", overwrite=overwrite, seed=seed, config=config) as folder,
+            command_run(
+                out, "attend-train", overwrite=overwrite, seed=seed, config=config, log=log, rerun=rerun
+            ) as folder,
             stages(3) as on_stage,
         ):
             trained = train_task(spec, settings, seed, on_stage)
@@ -120,6 +135,8 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         overwrite: OverwriteOption = False,
         small: SmallOption = False,
         runs: RunsOption = None,
+        log: LogOption = None,
+        rerun: RerunOption = None,
     ) -> None:
         """Let the learnt selector drive the robot on its task (closed loop), and all extractors."""
         from visnav.attention.model import AttentionModel
@@ -130,11 +147,14 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
 
         settings = _settings(small, runs)
         check_out(out, "attend-run", overwrite)
+        check_log(log, rerun)
         loaded = AttentionModel.load(require_file(model, "attention model (.npz)", "--model"))
         report = Report("visnav attend run")
         config = {"model": str(model), "small": small, "runs": settings.n_runs}
         with (
-            command_run(out, "attend-run", overwrite=overwrite, seed=seed, config=config) as folder,
+            command_run(
+                out, "attend-run", overwrite=overwrite, seed=seed, config=config, log=log, rerun=rerun
+            ) as folder,
             stages(2) as on_stage,
         ):
             metrics = run_model(folder, loaded, settings, report, seed=seed, on_stage=on_stage)
@@ -151,6 +171,8 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         small: bool,
         runs,
         workers: int,
+        log: Path | None = None,
+        rerun: Path | None = None,
     ) -> None:
         from visnav.attention.model import AttentionModel
         from visnav.commands.common import check_out
@@ -167,6 +189,7 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         if workers < 0:
             raise ConfigError(f"--workers ({workers}) must be >= 0")
         check_out(out, "attend-eval", overwrite)
+        check_log(log, rerun)
         loaded = None
         if model is not None:
             loaded = AttentionModel.load(require_file(model, "attention model (.npz)", "--model"))
@@ -182,7 +205,9 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         if model is not None:
             config = {"model": str(model), "seed": seed, "small": small, "runs": settings.n_runs}
         with (
-            command_run(out, "attend-eval", overwrite=overwrite, seed=seed, config=config) as folder,
+            command_run(
+                out, "attend-eval", overwrite=overwrite, seed=seed, config=config, log=log, rerun=rerun
+            ) as folder,
             stages(2 if loaded is None else 4) as on_stage,
         ):
             if loaded is None:
@@ -213,10 +238,12 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         small: SmallOption = False,
         runs: RunsOption = None,
         workers: WorkersOption = 0,
+        log: LogOption = None,
+        rerun: RerunOption = None,
     ) -> None:
         """The benchmark: per task and seed, train, then every method in closed loop (success, 95% CI,
         extractors and time per step); the trade-off figure."""
-        _evaluate(task, model, seed, seeds, out, overwrite, small, runs, workers)
+        _evaluate(task, model, seed, seeds, out, overwrite, small, runs, workers, log, rerun)
 
     @eval_app.command("attend")
     def eval_attend(
@@ -229,6 +256,8 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         small: SmallOption = False,
         runs: RunsOption = None,
         workers: WorkersOption = 0,
+        log: LogOption = None,
+        rerun: RerunOption = None,
     ) -> None:
         """Same as `visnav attend eval`."""
-        _evaluate(task, model, seed, seeds, out, overwrite, small, runs, workers)
+        _evaluate(task, model, seed, seeds, out, overwrite, small, runs, workers, log, rerun)

@@ -74,8 +74,10 @@ def plot_tradeoff(path: Path, metrics: dict[str, Any], settings) -> Path:
             if r == len(rows) - 1:
                 ax.set_xlabel("extractors computed per step" if axis == "ext" else "time per step [ms]")
             if axis == "time":
-                ax.set_xscale("log")
-    axes[0, 1].legend(fontsize=7, loc="lower right")
+                ax.set_xlim(left=0.0)
+    handles, labels = axes[-1, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, loc="lower center", ncol=4, frameon=False)
+    fig.subplots_adjust(bottom=0.45 / len(rows) + 0.02, top=1.0 - 0.25 / len(rows), hspace=0.3)
     fig.suptitle(
         f"closed loop, seeds {metrics['seeds']}, {settings.n_runs} runs per task and seed", fontsize=9
     )
