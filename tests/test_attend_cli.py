@@ -106,6 +106,9 @@ def test_train_run_and_eval(tiny, tmp_path):
     assert per_method["single"]["mean_extractors_per_step"] == 1.0
     for name in ("attention_tradeoff.png", "extractor_map.png", "entropy.png", "report.html", "run.json"):
         assert (tmp_path / "e" / name).is_file(), name
+    unit = json.loads((tmp_path / "e" / "units" / "poster-door_seed0.json").read_text())
+    assert unit["methods"]["select"]["success"] == [bool(s) for s in unit["methods"]["select"]["success"]]
+    assert len(unit["methods"]["all"]["success"]) == TINY.n_runs
 
 
 @pytest.mark.parametrize(
@@ -119,6 +122,9 @@ def test_train_run_and_eval(tiny, tmp_path):
         (["attend", "eval", "--runs", "0"], "--runs (0) must be >= 1"),
         (["attend", "train", "--mapping", "both"], "--mapping ('both') must be one of independent, joint"),
         (["attend", "eval", "--task", "door-tiles", "--model", "m.npz"], "--task and --model exclude"),
+        (["attend", "eval", "--task", "door-tiles", "--log", "run.txt"], "--log run.txt: must end in .mcap"),
+        (["attend", "train", "--rerun", "run.mcap"], "--rerun run.mcap: must end in .rrd"),
+        (["attend", "eval", "--methods", "select,fly"], "--methods: unknown method 'fly'"),
     ],
 )
 def test_bad_options_are_one_line_errors(tmp_path, capsys, args, fragment):

@@ -9,7 +9,7 @@ import pytest
 from scipy.stats import binomtest
 
 from visnav.errors import ConfigError
-from visnav.pipelines.attend import AttendSettings, parse_tasks, pool_units, run_choices
+from visnav.pipelines.attend import AttendSettings, parse_methods, parse_tasks, pool_units, run_choices
 from visnav.sim.attention_worlds import TASKS
 
 SETTINGS = replace(
@@ -90,6 +90,13 @@ def test_run_design_and_task_names():
     assert parse_tasks("door-tiles, light-poster") == ["door-tiles", "light-poster"]
     with pytest.raises(ConfigError, match="--task"):
         parse_tasks("door-tiles,fly")
+    picked = parse_methods("greedy,select@0.8,all")
+    assert picked == ("select", "single", "random", "greedy", "select@0.8", "all")
+    picked = parse_methods("random-2,select@1g0.05,logreg,all-joint")
+    assert picked[4:] == ("random-2", "select@1g0.05", "logreg", "all-joint")
+    for bad in ("select@", "random-x", "select@-1", "fly"):
+        with pytest.raises(ConfigError, match="--methods"):
+            parse_methods(bad)
     names = SETTINGS.method_names()
     assert names[0] == "select" and "select@0.9" in names and "random-1" in names and "greedy-2" in names
 

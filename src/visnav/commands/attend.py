@@ -46,22 +46,33 @@ RunsOption = Annotated[
 WorkersOption = Annotated[
     int, typer.Option("--workers", help="Processes for the task x seed units (0: in this process).")
 ]
+MethodsOption = Annotated[
+    str | None,
+    typer.Option(
+        "--methods",
+        help="Comma list of methods to run (default: every method and the figure's sweeps); select, all, "
+        "single and random are always run. E.g. select,select@0.8,select@1,all,single,random,greedy,logreg.",
+    ),
+]
 MappingOption = Annotated[
     str, typer.Option("--mapping", help="Mapping matrices: 'independent' or 'joint' (the product state).")
 ]
 
 
-def _settings(small: bool, runs: int | None):
+def _settings(small: bool, runs: int | None, methods: str | None = None):
     from dataclasses import replace
 
     from visnav.errors import ConfigError
-    from visnav.pipelines.attend import AttendSettings
+    from visnav.pipelines.attend import AttendSettings, parse_methods
 
     settings = AttendSettings.small() if small else AttendSettings()
     if runs is not None:
         if runs < 1:
             raise ConfigError(f"--runs ({runs}) must be >= 1")
         settings = replace(settings, n_runs=runs)
+    if methods is not None:
+        names = parse_methods(methods)
+        settings = replace(settings, methods=names, joint=any(n.endswith("-joint") for n in names))
     return settings
 
 
@@ -173,6 +184,7 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         workers: int,
         log: Path | None = None,
         rerun: Path | None = None,
+        methods: str | None = None,
     ) -> None:
         from visnav.attention.model import AttentionModel
         from visnav.commands.common import check_out
@@ -183,7 +195,9 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         if model is not None and task is not None:
             raise ConfigError("--task and --model exclude each other (a model knows its task)")
         names = parse_tasks(task or "all")
-        settings = _settings(small, runs)
+        if methods is not None and model is not None:
+            raise ConfigError("--methods is for --task (a saved model runs select, all, single, random)")
+        settings = _settings(small, runs, methods)
         if seeds < 1:
             raise ConfigError(f"--seeds ({seeds}) must be >= 1")
         if workers < 0:
@@ -201,6 +215,7 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             "small": small,
             "runs": settings.n_runs,
             "workers": workers,
+            "methods": settings.method_names(),
         }
         if model is not None:
             config = {"model": str(model), "seed": seed, "small": small, "runs": settings.n_runs}
@@ -238,12 +253,13 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         small: SmallOption = False,
         runs: RunsOption = None,
         workers: WorkersOption = 0,
+        methods: MethodsOption = None,
         log: LogOption = None,
         rerun: RerunOption = None,
     ) -> None:
         """The benchmark: per task and seed, train, then every method in closed loop (success, 95% CI,
         extractors and time per step); the trade-off figure."""
-        _evaluate(task, model, seed, seeds, out, overwrite, small, runs, workers, log, rerun)
+        _evaluate(task, model, seed, seeds, out, overwrite, small, runs, workers, log, rerun, methods)
 
     @eval_app.command("attend")
     def eval_attend(
@@ -256,8 +272,9 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         small: SmallOption = False,
         runs: RunsOption = None,
         workers: WorkersOption = 0,
+        methods: MethodsOption = None,
         log: LogOption = None,
         rerun: RerunOption = None,
     ) -> None:
         """Same as `visnav attend eval`."""
-        _evaluate(task, model, seed, seeds, out, overwrite, small, runs, workers, log, rerun)
+        _evaluate(task, model, seed, seeds, out, overwrite, small, runs, workers, log, rerun, methods)

@@ -55,6 +55,7 @@ __all__ = [
     "demo_section",
     "evaluate_tasks",
     "evaluate_unit",
+    "parse_methods",
     "parse_tasks",
     "run_model",
     "train_task",
@@ -133,6 +134,31 @@ class AttendSettings:
         names += [f"random-{k}" for k in self.random_sizes]
         names += [f"greedy-{k}" for k in self.greedy_sizes]
         return names
+
+
+_METHOD_PATTERNS = ("select@", "random-", "greedy-")
+
+
+def parse_methods(text: str) -> tuple[str, ...]:
+    """A comma list of methods (``select``, ``select@H``, ``select-joint``, ``all``, ``all-joint``,
+    ``single``, ``greedy``, ``greedy-K``, ``random``, ``random-K``, ``logreg``); ``select``, ``all``,
+    ``single`` and ``random`` are always run (the claims), ``select`` first."""
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    for name in names:
+        if name in CORE_METHODS:
+            continue
+        head = next((p for p in _METHOD_PATTERNS if name.startswith(p)), None)
+        try:
+            ok = head is not None and float(name[len(head) :].split("g")[0]) > 0
+        except ValueError:
+            ok = False
+        if not ok:
+            raise ConfigError(
+                f"--methods: unknown method {name!r} (known: {', '.join(CORE_METHODS)}, select@H, "
+                "random-K, greedy-K)"
+            )
+    out = ["select"] + [n for n in ("all", "single", "random") if n not in names]
+    return tuple(out + [n for n in names if n not in out])
 
 
 def parse_tasks(text: str) -> list[str]:
@@ -392,6 +418,8 @@ def evaluate_unit(job: dict[str, Any]) -> dict[str, Any]:
         n_subsets=trained.model.n_subsets,
         info_gain_nats=trained.model.info_gain.tolist(),
     )
+    if job.get("save"):  # each finished unit on disk: an interrupted run keeps what it has done
+        save_json(Path(job["save"]) / f"{spec.name}_seed{seed}.json", result)
     return result
 
 
@@ -593,10 +621,17 @@ def evaluate_tasks(
     """Every unit (task x seed), pooled; writes ``metrics.json``, the figures, a report section."""
     from visnav.pipelines.runner import run_many
 
+    (folder / "units").mkdir(parents=True, exist_ok=True)
     jobs = [
-        {"task": t, "seed": int(s), "settings": asdict(settings), "traces": k == 0}
+        {
+            "task": t,
+            "seed": int(s),
+            "settings": asdict(settings),
+            "traces": k == 0,
+            "save": str(folder / "units"),
+        }
+        for k, s in enumerate(seeds)  # seed-major: an interrupted run has every task of its first seeds
         for t in tasks
-        for k, s in enumerate(seeds)
     ]
     on_stage(f"closed loop: {len(jobs)} task x seed units, {settings.n_runs} runs each")
     units = run_many(evaluate_unit, jobs, workers=workers, description="attention units")
