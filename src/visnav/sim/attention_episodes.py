@@ -48,6 +48,7 @@ __all__ = [
     "run_closed_loop",
 ]
 
+
 class Renders(Protocol):
     """What a closed loop needs of a camera: ``render(T_world_robot, rng) -> image`` (H, W) uint8."""
 
