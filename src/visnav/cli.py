@@ -115,7 +115,12 @@ DEMO_SUMMARY: dict[str, dict[str, str]] = {
     },
     "localize": {"ate_rmse_m": "localisation ATE RMSE [m]"},
     "teach": {"success_rate": "teaching success rate", "queries_asked": "teaching queries asked"},
-    "attend": {"success_rate": "attention success rate", "mean_extractors_per_step": "extractors per step"},
+    "attend": {
+        "success_rate": "attention success rate (selection)",
+        "success_rate_all_extractors": "attention success rate (all extractors)",
+        "mean_extractors_per_step": "extractors per step (selection)",
+        "n_extractors": "extractors in the bank",
+    },
 }
 
 

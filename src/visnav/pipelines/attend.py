@@ -760,9 +760,18 @@ def run_model(
 def demo_section(
     folder: Path, report: Report, *, seed: int = 0, on_stage: StageCallback = ignore_stage
 ) -> dict:
-    """The attention benchmark on small settings (one task, one seed) for ``visnav demo``."""
+    """The attention benchmark for ``visnav demo``: one task (``poster-door``), one seed, the benchmark's
+    bank and training sizes, 10 closed-loop runs of the four methods of the claims (about 40 s)."""
     folder.mkdir(parents=True, exist_ok=True)
-    settings = replace(AttendSettings.small(), n_runs=2)
+    settings = replace(
+        AttendSettings(),
+        n_runs=10,
+        sweep_thresholds=(),
+        random_sizes=(),
+        greedy_sizes=(),
+        joint=False,
+        methods=("select", "all", "single", "random"),
+    )
     return evaluate_tasks(
         folder,
         ["poster-door"],
