@@ -2,11 +2,15 @@
 
 Sun Moon University photos (``$VISNAV_DATA/elevator_buttons_sunmoon/<split>``, 416 x 416, YOLO boxes;
 Sun Moon University, Elevator Button Recognition, Roboflow Universe, CC BY 4.0), side by side on the same
-photos in one run: ``learned`` (:class:`visnav.vision.button_learned.LearnedButtonDetector`, the shipped
+photos in one run: ``cnn`` (:class:`visnav.vision.button_cnn.CnnButtonDetector`, the shipped ONNX
+network run by ``cv2.dnn``, trained on ``train/`` only: stretching, network, decoding and NMS timed
+together), ``learned`` (:class:`visnav.vision.button_learned.LearnedButtonDetector`, the shipped
 weights, trained on ``train/`` only), ``rules`` (:class:`visnav.vision.buttons.ButtonDetector`, panel
 layout) and ``hough`` (``cv2.HoughCircles`` alone, the textbook way): precision, recall, per-photo 10th
 percentiles, and seconds per photo (wall and CPU; the floor is reading and stretching the photo, also
-printed). ``--split valid`` is the test split; ``--split train`` the tune split.
+printed). ``--split valid`` is the test split; ``--split hold`` the tune split (the photos of ``train/``
+held out of the CNN's fit, listed in its model file; the ``learned`` detector was fitted on part of
+them, so its figure there is not held out).
 
 Real photos (``$VISNAV_DATA/elevator_buttons``, 6 annotated photos, 93 buttons; the whole photo is the
 indicated area; a detection counts at IoU >= 0.5), side by side:
@@ -48,6 +52,7 @@ from visnav.datasets.yolo_buttons import load_yolo_split
 from visnav.eval.detection import match_detections, per_image_summary, precision_recall
 from visnav.pipelines.buttons_eval import make_detectors
 from visnav.pipelines.elevator_world import evaluate_button_detection, evaluate_elevator_detection
+from visnav.vision.button_cnn import CnnButtonDetector
 from visnav.vision.button_learned import LearnedButtonDetector
 from visnav.vision.buttons import ButtonDetector
 
@@ -81,11 +86,17 @@ def _boxes_scores(det: object) -> object:
 
 def sunmoon(split: str, limit: int | None) -> None:
     """Learned vs rules vs HoughCircles on one Sun Moon split, timed side by side on the same photos."""
-    items = load_yolo_split(dataset_dir("elevator_buttons_sunmoon") / split)
+    root = dataset_dir("elevator_buttons_sunmoon")
+    if split == "hold":
+        hold = set(CnnButtonDetector().metadata_["hold_photos"])
+        items = [a for a in load_yolo_split(root / "train") if a.image_path.name in hold]
+    else:
+        items = load_yolo_split(root / split)
     if limit:
         items = items[:limit]
     learned = LearnedButtonDetector()
     methods = {
+        "cnn": _boxes_scores(CnnButtonDetector()),
         "learned": _boxes_scores(learned),
         "rules": _boxes_scores(ButtonDetector()),
         "hough": hough_only,
@@ -94,6 +105,7 @@ def sunmoon(split: str, limit: int | None) -> None:
     images = [(a.load(), a.boxes_xyxy) for a in items]
     for name, fn in methods.items():
         matches, wall, cpu = [], [], []
+        fn(images[0][0])  # warm-up (OpenCV allocations, the network's first pass)
         for img, truth in images:
             t0, c0 = time.perf_counter(), time.process_time()
             if name == "floor":
@@ -122,6 +134,7 @@ def real_photos() -> None:
     items = load_elevator_buttons(dataset_dir("elevator_buttons"))
     lopo, _ = make_detectors(items, "verifier")
     per_photo = {
+        "cnn": [CnnButtonDetector()] * len(items),
         "learned": [LearnedButtonDetector()] * len(items),
         "ours": [ButtonDetector()] * len(items),
         "plain": [ButtonDetector(panel_layout=False)] * len(items),
@@ -182,7 +195,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--worlds", type=int, default=50)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--split", default="valid", help="Sun Moon split: valid (test) or train (tune)")
+    parser.add_argument(
+        "--split",
+        default="valid",
+        help="Sun Moon split: valid (test), hold (tune: train/ held out of the CNN)",
+    )
     parser.add_argument("--limit", type=int, default=None, help="first N photos of the split only")
     parser.add_argument("--skip-voc", action="store_true")
     parser.add_argument("--skip-sim", action="store_true")

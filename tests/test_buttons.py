@@ -251,3 +251,51 @@ def test_cli_eval_buttons_bad_mode(tmp_path, capsys):
         main(["eval", "buttons", "--dir", str(tmp_path), "--mode", "magic", "--out", str(tmp_path / "r")])
     assert exc.value.code == 2
     assert "mode" in capsys.readouterr().err
+
+
+# ---- the button model's shape decides what is searched for ------------------------------------------
+def _one_shape_image(shape: str) -> tuple[np.ndarray, np.ndarray]:
+    img = np.full((240, 320), 200, np.uint8)
+    if shape == "circle":
+        cv2.circle(img, (160, 120), 30, 40, -1, cv2.LINE_AA)
+    else:
+        cv2.rectangle(img, (128, 92), (192, 148), 40, -1, cv2.LINE_AA)
+    return cv2.GaussianBlur(img, (3, 3), 0), np.array([[130.0, 90.0, 190.0, 150.0]])
+
+
+@pytest.mark.parametrize("drawn", ["circle", "rect"])
+def test_rect_search_refuses_a_filled_circle(drawn):
+    """A filled circle fills pi / 4 = 0.785 of its bounding box (above min_fill 0.72) but only that much of
+    its minimum-area rectangle too: the rectangle search must not take it."""
+    img, truth = _one_shape_image(drawn)
+    for shapes in (("rect",), ("circle",)):
+        det = ButtonDetector(shapes=shapes, repetition_weight=0.0, min_score=0.3, min_size_frac=0.05)
+        found = det.detect(img)
+        hit = len(found) > 0 and box_iou(found.boxes_xyxy, truth).max() >= 0.5
+        assert hit == (shapes == (drawn,)), (drawn, shapes, found)
+    with pytest.raises(ConfigError, match="min_rectangularity"):
+        ButtonDetector(min_rectangularity=1.5)
+
+
+def test_the_button_model_shape_decides_what_is_found(tmp_path):
+    """The office's hall buttons are circles: a task model that says `rect` finds none of them."""
+    from test_sensing import _edited_model, _model_piece, _teach_elevator
+    from visnav.teaching.procedures import BUTTON_POSE_AND_VIEW, Rejection, TaughtPiece, TeachingRequest
+
+    def teach(model):
+        w, elevator = _teach_elevator(model, seed=3)
+        assert isinstance(elevator, TaughtPiece)
+        deps = {"elevator": elevator, "model": _model_piece(model, "button_model")}
+        req = TeachingRequest(
+            "call_button_f1", BUTTON_POSE_AND_VIEW, {"floor": 1, "object": "call_button"}, deps
+        )
+        from test_sensing import _context
+
+        return w.procedures[BUTTON_POSE_AND_VIEW].teach(req, _context(w, model))
+
+    pattern = r"shapes: \[circle, rect\], size_m: \[0\.02, 0\.08\]"
+    circles = _edited_model(tmp_path, pattern, "shapes: [circle], size_m: [0.02, 0.08]")
+    assert isinstance(teach(circles), TaughtPiece)
+    rects = _edited_model(tmp_path, pattern, "shapes: [rect], size_m: [0.02, 0.08]")
+    rej = teach(rects)
+    assert isinstance(rej, Rejection) and "button-shaped pattern" in rej.reason

@@ -39,6 +39,8 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             str,
             typer.Option(
                 help=(
+                    "cnn: a small convolutional detector (ONNX, run by cv2.dnn) trained on the Sun Moon "
+                    "University photos (--model, default the shipped network); "
                     "learned: candidates scored by networks trained on the Sun Moon University photos "
                     "and rendered panels (--model, default the shipped weights); rules: shape search + "
                     "panel layout (nothing learned); plain: without the layout reasoning; verifier: + a "
@@ -53,7 +55,10 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         ] = None,
         model: Annotated[
             Path | None,
-            typer.Option("--model", help="A model file of `visnav train-buttons` (--mode learned)."),
+            typer.Option(
+                "--model",
+                help="A model file of `visnav train-buttons`: .onnx (--mode cnn) or .npz (--mode learned).",
+            ),
         ] = None,
         seed: SeedOption = 0,
         out: OutOption = None,
@@ -116,22 +121,46 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
                 help="Training photos: a YOLO split folder (e.g. elevator_buttons_sunmoon/train) or VOC.",
             ),
         ],
+        method: Annotated[
+            str,
+            typer.Option(
+                help=(
+                    "cnn: the convolutional detector (PyTorch, needs pip install 'visnav[train]'; writes "
+                    "button_cnn.onnx); learned: the candidate + perceptron detector (writes "
+                    "button_detector.npz)."
+                )
+            ),
+        ] = "cnn",
         rendered: Annotated[
-            int, typer.Option("--rendered", min=0, help="Rendered panels added to the training photos.")
+            int,
+            typer.Option("--rendered", min=0, help="Rendered panels added to the training photos (learned)."),
         ] = 200,
-        epochs: Annotated[int, typer.Option(min=1, help="Adam epochs of each network.")] = 20,
+        epochs: Annotated[
+            int | None,
+            typer.Option(min=1, help="Training epochs (default: cnn 32, learned 20 Adam epochs a network)."),
+        ] = None,
         seed: SeedOption = 0,
         out: OutOption = None,
         overwrite: OverwriteOption = False,
     ) -> None:
-        """Train the learned button detector; writes button_detector.npz and the held-out figures."""
-        from visnav.errors import require_dir
+        """Train a button detector on annotated photos; writes the model file and the held-out figures."""
+        from visnav.errors import ConfigError, require_dir
+
+        if method not in ("cnn", "learned"):
+            raise ConfigError(f"--method ({method!r}) must be one of: cnn, learned")
+        if method == "cnn":
+            from visnav.pipelines.buttons_cnn_train import _import_torch
+
+            _import_torch()
+        check_out(out, "train-buttons", overwrite)
+        folder_in = require_dir(dir, "annotated photo folder", "--dir")
+        config = {"dir": folder_in, "method": method, "rendered": rendered, "epochs": epochs}
+        if method == "cnn":
+            _train_cnn(folder_in, epochs, seed, out, overwrite, config)
+            return
         from visnav.pipelines.buttons_train import train_button_model
         from visnav.vision.button_training import TrainingConfig
 
-        check_out(out, "train-buttons", overwrite)
-        folder_in = require_dir(dir, "annotated photo folder", "--dir")
-        config = {"dir": folder_in, "rendered": rendered, "epochs": epochs}
         with (
             command_run(out, "train-buttons", overwrite=overwrite, seed=seed, config=config) as folder,
             stages(total=4) as on_stage,
@@ -141,7 +170,7 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
                 folder,
                 n_rendered=rendered,
                 seed=seed,
-                config=TrainingConfig(epochs=epochs),
+                config=TrainingConfig(epochs=epochs or 20),
                 on_stage=on_stage,
             )
         hold = metrics["hold"]
@@ -155,3 +184,41 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
                 "threshold": hold["threshold"],
             },
         )
+
+
+def _train_cnn(
+    folder_in: Path, epochs: int | None, seed: int, out: Path | None, overwrite: bool, config: dict
+) -> None:
+    """``visnav train-buttons --method cnn``: per-epoch lines on stderr, the summary on stdout."""
+    from visnav.pipelines.buttons_cnn_train import CnnTrainingConfig, train_cnn_model
+
+    cfg = CnnTrainingConfig() if epochs is None else CnnTrainingConfig(epochs=epochs)
+
+    def progress(row: dict) -> None:
+        hold = row.get("hold")
+        tail = f" hold P {hold['precision']:.3f} R {hold['recall']:.3f}" if hold else ""
+        typer.echo(
+            f"epoch {row['epoch']}/{cfg.epochs} focal {row['focal']:.3f} giou {row['giou']:.3f} "
+            f"{row['seconds']:.0f} s{tail}",
+            err=True,
+        )
+
+    with (
+        command_run(out, "train-buttons", overwrite=overwrite, seed=seed, config=config) as folder,
+        stages(total=3) as on_stage,
+    ):
+        _, metrics = train_cnn_model(
+            folder_in, folder, seed=seed, config=cfg, on_stage=on_stage, on_progress=progress
+        )
+    hold = metrics["hold"]
+    print_summary(
+        folder,
+        {
+            "training photos": metrics["n_training_photos"],
+            "held-out photos": metrics["n_hold_photos"],
+            "held-out precision": hold["precision"],
+            "held-out recall": hold["recall"],
+            "epoch, threshold, NMS IoU": (hold["epoch"], hold["score_threshold"], hold["nms_iou"]),
+            "training seconds": hold["training_seconds"],
+        },
+    )

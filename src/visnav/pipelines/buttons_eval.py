@@ -12,7 +12,10 @@ and ``report.html`` into the run folder.
 
 Modes (``mode``):
 
-- ``"learned"`` (default): :class:`~visnav.vision.button_learned.LearnedButtonDetector` with the shipped
+- ``"cnn"``: :class:`~visnav.vision.button_cnn.CnnButtonDetector`, the convolutional detector run by
+  ``cv2.dnn`` on the shipped ONNX network (trained on ``elevator_buttons_sunmoon/train``; Sun Moon
+  University, Elevator Button Recognition, Roboflow Universe, CC BY 4.0) or the ONNX file ``model_path``;
+- ``"learned"``: :class:`~visnav.vision.button_learned.LearnedButtonDetector` with the shipped
   weights (trained on ``elevator_buttons_sunmoon/train`` and rendered panels; Sun Moon University,
   Elevator Button Recognition, Roboflow Universe, CC BY 4.0) or the model file ``model_path``;
 - ``"rules"``: :class:`~visnav.vision.buttons.ButtonDetector` with the panel-layout reasoning;
@@ -47,7 +50,9 @@ from visnav.vision.buttons import ButtonDetections, ButtonDetector
 
 __all__ = ["evaluate_buttons", "draw_detections", "MODES", "make_detectors"]
 
-MODES = ("learned", "rules", "plain", "verifier", "synthetic")
+MODES = ("cnn", "learned", "rules", "plain", "verifier", "synthetic")
+#: Modes whose detector carries a model file with provenance metadata.
+MODEL_MODES = ("cnn", "learned")
 
 
 def draw_detections(
@@ -114,6 +119,12 @@ def make_detectors(
     """One detector per photo of ``items`` for ``mode`` (module docstring) and a line describing it."""
     if mode not in MODES:
         raise ConfigError(f"mode ({mode!r}) must be one of {MODES}")
+    if mode == "cnn":
+        from visnav.vision.button_cnn import CnnButtonDetector
+
+        cnn = CnnButtonDetector(model_path=model_path)
+        where = str(model_path) if model_path is not None else "the shipped network"
+        return [cnn] * len(items), f"convolutional detector, cv2.dnn ({where})"
     if mode == "learned":
         from visnav.vision.button_learned import ButtonModel, LearnedButtonDetector
 
@@ -179,7 +190,7 @@ def evaluate_buttons(
         seed=seed,
         model_path=model_path,
     )
-    caption = _caption(detectors[0]) if mode == "learned" else ""
+    caption = _caption(detectors[0]) if mode in MODEL_MODES else ""
     on_stage("detecting buttons")
     rows: list[dict[str, Any]] = []
     matches: list[MatchResult] = []
@@ -208,11 +219,10 @@ def evaluate_buttons(
     counts = precision_recall(matches)
     summary = per_image_summary(matches, np.random.default_rng(seed))
     base = detector or ButtonDetector(panel_layout=mode != "plain")
-    settings = (
-        {"model": detectors[0]._model.metadata}  # type: ignore[attr-defined]
-        if mode == "learned"
-        else {k: getattr(base, k) for k in base.__dataclass_fields__}
-    )
+    if mode in MODEL_MODES:
+        settings = {"model": _model_metadata(detectors[0])}
+    else:
+        settings = {k: getattr(base, k) for k in base.__dataclass_fields__}
     metrics: dict[str, Any] = {
         "dataset": str(folder),
         "n_images": len(items),
@@ -230,16 +240,24 @@ def evaluate_buttons(
         "per_image": rows,
         "detector": settings,
     }
-    if mode == "learned":
-        metrics["attribution"] = detectors[0]._model.metadata.get("attribution", "")  # type: ignore[attr-defined]
+    if mode in MODEL_MODES:
+        metrics["attribution"] = _model_metadata(detectors[0]).get("attribution", "")
     if out_folder is not None:
         on_stage("writing report")
         _write(Path(out_folder), metrics, shown)
     return metrics
 
 
+def _model_metadata(detector: Any) -> dict[str, Any]:
+    """The provenance metadata of a model-based detector (CNN: settings and figures, no history)."""
+    if hasattr(detector, "metadata_"):
+        meta = {k: v for k, v in detector.metadata_.items() if k not in ("history", "hold_photos")}
+        return {**meta, "settings": dict(detector.settings_.__dict__)}
+    return dict(detector._model.metadata)
+
+
 def _caption(detector: Any) -> str:
-    meta = detector._model.metadata
+    meta = _model_metadata(detector)
     return f"detector trained on {meta.get('attribution', 'unknown data')}"
 
 

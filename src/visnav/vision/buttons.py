@@ -9,8 +9,10 @@ Algorithm (:meth:`ButtonDetector.detect`), on the indicated area rescaled to ``w
 
 1. **Candidates.** Rectangles: contours of several binarisations (Otsu thresholds of both
    polarities, and closed Canny edges), kept when the contour fills its bounding box
-   (``fill >= min_fill``) and its polygon (``cv2.approxPolyDP``) has 4-8 corners. Circles:
-   ``cv2.HoughCircles`` (``HOUGH_GRADIENT_ALT``). Sizes between ``min_size_frac`` and
+   (``fill >= min_fill``), fills its minimum-area rotated rectangle (``rectangularity >=
+   min_rectangularity``: an ellipse, i.e. a circular button in any view, fills exactly pi / 4 = 0.785
+   of it, so a filled circle is no rectangle), and its polygon (``cv2.approxPolyDP``) has 4-8 corners.
+   Circles: ``cv2.HoughCircles`` (``HOUGH_GRADIENT_ALT``). Sizes between ``min_size_frac`` and
    ``max_size_frac`` of the area's longer side.
 2. **Label plates.** A circle with a dark, equally tall plate touching its left side becomes one
    button unit (the ADA layout: tactile label immediately left of the push button). With the panel
@@ -185,6 +187,11 @@ class ButtonDetector:
         The area is rescaled so that its longer side has this many pixels.
     min_fill : float, default=0.72
         Least contour area / bounding-box area of a rectangle candidate.
+    min_rectangularity : float, default=0.87
+        Least contour area / area of its minimum-area rotated rectangle of a rectangle candidate. Chosen on
+        simulated views (tune seed 100, 40 buildings, hall and car panels): accepted contours of
+        rectangular buttons scored 0.883-0.999, of circular buttons 0.768-0.855 (pi / 4 for an ideal
+        ellipse); 0.87 lies between.
     max_aspect : float, default=2.6
         Largest width/height (or height/width) of a candidate.
     size_tolerance : float, default=0.2
@@ -211,6 +218,7 @@ class ButtonDetector:
     max_size_frac: float = 0.4
     work_size_px: int = 640
     min_fill: float = 0.72
+    min_rectangularity: float = 0.87
     max_aspect: float = 2.6
     size_tolerance: float = 0.2
     min_score: float = 0.35
@@ -233,6 +241,8 @@ class ButtonDetector:
             raise ConfigError(f"work_size_px ({self.work_size_px!r}) must be >= 64")
         if not (0.0 < self.min_fill <= 1.0):
             raise ConfigError(f"min_fill ({self.min_fill!r}) must be in (0, 1]")
+        if not (0.0 <= self.min_rectangularity <= 1.0):
+            raise ConfigError(f"min_rectangularity ({self.min_rectangularity!r}) must be in [0, 1]")
         if self.max_aspect < 1.0:
             raise ConfigError(f"max_aspect ({self.max_aspect!r}) must be >= 1")
         check_positive("size_tolerance", self.size_tolerance)
@@ -376,9 +386,13 @@ class ButtonDetector:
                     continue
                 if max(w, h) > self.max_aspect * min(w, h):
                     continue
-                fill = cv2.contourArea(c) / float(w * h)
+                area = cv2.contourArea(c)
+                fill = area / float(w * h)
                 if fill < self.min_fill:
                     continue
+                (_, _), (rw, rh), _ = cv2.minAreaRect(c)
+                if area < self.min_rectangularity * rw * rh:
+                    continue  # an ellipse (a circular button) fills pi / 4 of its rectangle
                 n_corners = len(cv2.approxPolyDP(c, 0.04 * cv2.arcLength(c, True), True))
                 if not 4 <= n_corners <= 8:
                     continue
