@@ -139,12 +139,16 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             int | None,
             typer.Option(min=1, help="Training epochs (default: cnn 32, learned 20 Adam epochs a network)."),
         ] = None,
+        init: Annotated[
+            Path | None,
+            typer.Option("--init", help="cnn: start from the button_cnn.pt of an earlier run (same seed)."),
+        ] = None,
         seed: SeedOption = 0,
         out: OutOption = None,
         overwrite: OverwriteOption = False,
     ) -> None:
         """Train a button detector on annotated photos; writes the model file and the held-out figures."""
-        from visnav.errors import ConfigError, require_dir
+        from visnav.errors import ConfigError, require_dir, require_file
 
         if method not in ("cnn", "learned"):
             raise ConfigError(f"--method ({method!r}) must be one of: cnn, learned")
@@ -154,9 +158,13 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             _import_torch()
         check_out(out, "train-buttons", overwrite)
         folder_in = require_dir(dir, "annotated photo folder", "--dir")
-        config = {"dir": folder_in, "method": method, "rendered": rendered, "epochs": epochs}
+        if init is not None:
+            if method != "cnn":
+                raise ConfigError("--init applies to --method cnn only")
+            require_file(init, "PyTorch weights of an earlier run", "--init")
+        config = {"dir": folder_in, "method": method, "rendered": rendered, "epochs": epochs, "init": init}
         if method == "cnn":
-            _train_cnn(folder_in, epochs, seed, out, overwrite, config)
+            _train_cnn(folder_in, epochs, seed, out, overwrite, config, init)
             return
         from visnav.pipelines.buttons_train import train_button_model
         from visnav.vision.button_training import TrainingConfig
@@ -187,7 +195,13 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
 
 
 def _train_cnn(
-    folder_in: Path, epochs: int | None, seed: int, out: Path | None, overwrite: bool, config: dict
+    folder_in: Path,
+    epochs: int | None,
+    seed: int,
+    out: Path | None,
+    overwrite: bool,
+    config: dict,
+    init: Path | None,
 ) -> None:
     """``visnav train-buttons --method cnn``: per-epoch lines on stderr, the summary on stdout."""
     from visnav.pipelines.buttons_cnn_train import CnnTrainingConfig, train_cnn_model
@@ -208,7 +222,7 @@ def _train_cnn(
         stages(total=3) as on_stage,
     ):
         _, metrics = train_cnn_model(
-            folder_in, folder, seed=seed, config=cfg, on_stage=on_stage, on_progress=progress
+            folder_in, folder, seed=seed, config=cfg, init_state=init, on_stage=on_stage, on_progress=progress
         )
     hold = metrics["hold"]
     print_summary(

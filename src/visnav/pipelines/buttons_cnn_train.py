@@ -32,7 +32,13 @@ from visnav.errors import ConfigError
 from visnav.eval.detection import match_detections, precision_recall
 from visnav.io import save_json
 from visnav.pipelines.odometry import StageCallback, ignore_stage
-from visnav.vision.button_cnn import ATTRIBUTION, CnnButtonDetector, CnnSettings, decode_outputs
+from visnav.vision.button_cnn import (
+    ATTRIBUTION,
+    CnnButtonDetector,
+    CnnSettings,
+    decode_outputs,
+    merge_flipped,
+)
 from visnav.vision.button_cnn_data import AugmentConfig, make_batch
 from visnav.vision.button_learned import LearnedButtonDetector
 
@@ -102,8 +108,30 @@ def select_settings(
     threshold_grid: tuple[float, ...],
     nms_grid: tuple[float, ...],
     stride: int = 4,
+    mirror_maps: np.ndarray | None = None,
 ) -> dict[str, Any]:
-    """The (score threshold, NMS IoU) of best pooled F1 on held-out network outputs (N, 5, h, w)."""
+    """The (score threshold, NMS IoU, flip_tta) of best pooled F1 on held-out network outputs (N, 5, h, w);
+    ``mirror_maps``: the outputs of the mirrored photos (then flip_tta is searched too)."""
+    best: dict[str, Any] = {"f1": -1.0}
+    options = [(False, maps)]
+    if mirror_maps is not None:
+        options.append(
+            (True, np.stack([merge_flipped(a, b) for a, b in zip(maps, mirror_maps, strict=True)]))
+        )
+    for tta, outs in options:
+        found = _select_one(outs, truths, threshold_grid, nms_grid, stride)
+        if found["f1"] > best["f1"]:
+            best = {**found, "flip_tta": tta}
+    return best
+
+
+def _select_one(
+    maps: np.ndarray,
+    truths: list[np.ndarray],
+    threshold_grid: tuple[float, ...],
+    nms_grid: tuple[float, ...],
+    stride: int,
+) -> dict[str, Any]:
     best: dict[str, Any] = {"f1": -1.0}
     lo = min(threshold_grid)
     for nms in nms_grid:
@@ -151,6 +179,7 @@ def _fit(
     rng: np.random.Generator,
     cfg: CnnTrainingConfig,
     on_progress: Any,
+    init_state: Path | None = None,
 ) -> tuple[Any, dict[str, Any], list[dict[str, Any]]]:
     torch = _import_torch()
     from visnav.vision.button_cnn_torch import ButtonNet, predict_maps, ttf_loss
@@ -158,6 +187,8 @@ def _fit(
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(int(rng.integers(2**31)))
     net = ButtonNet(cfg.widths)
+    if init_state is not None:
+        net.load_state_dict(torch.load(init_state, weights_only=True))
     if cfg.bf16:
         net = net.to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -199,10 +230,16 @@ def _fit(
             "seconds": round(time.perf_counter() - t0, 1),
         }
         if epoch % cfg.eval_every == 0 or epoch == cfg.epochs:
+            hold_images = images[hold_idx]
             sel = select_settings(
-                predict_maps(net, images[hold_idx]), hold_truth, cfg.threshold_grid, cfg.nms_grid
+                predict_maps(net, hold_images),
+                hold_truth,
+                cfg.threshold_grid,
+                cfg.nms_grid,
+                mirror_maps=predict_maps(net, np.ascontiguousarray(hold_images[:, :, ::-1])),
             )
-            row["hold"] = {k: sel[k] for k in ("precision", "recall", "f1", "score_threshold", "nms_iou")}
+            keys = ("precision", "recall", "f1", "score_threshold", "nms_iou", "flip_tta")
+            row["hold"] = {k: sel[k] for k in keys}
             if sel["f1"] > best["f1"]:
                 best, best_state = {**sel, "epoch": epoch}, copy.deepcopy(net.state_dict())
         history.append(row)
@@ -219,10 +256,15 @@ def train_cnn_model(
     *,
     seed: int = 0,
     config: CnnTrainingConfig | None = None,
+    init_state: str | Path | None = None,
     on_stage: StageCallback = ignore_stage,
     on_progress: Any = None,
 ) -> tuple[Path | None, dict[str, Any]]:
-    """Train, select on the hold part and export (module docstring); returns the ONNX path and the figures."""
+    """Train, select on the hold part and export (module docstring); returns the ONNX path and the figures.
+
+    ``init_state``: the ``button_cnn.pt`` of an earlier run (same widths and seed) to start from; the
+    hold part is drawn from ``seed`` as always, so it stays the same photos.
+    """
     cfg = config or CnnTrainingConfig()
     _import_torch()
     on_stage("loading photos")
@@ -234,9 +276,13 @@ def train_cnn_model(
     n_hold = max(int(round(cfg.hold_fraction * len(names))), 1)
     hold_idx, fit_idx = np.sort(perm[:n_hold]), np.sort(perm[n_hold:])
     on_stage("training the network")
-    net, best, history = _fit(images, boxes, fit_idx, hold_idx, rng, cfg, on_progress)
+    init = Path(init_state) if init_state is not None else None
+    net, best, history = _fit(images, boxes, fit_idx, hold_idx, rng, cfg, on_progress, init)
     settings = CnnSettings(
-        work_px=cfg.work_px, score_threshold=best["score_threshold"], nms_iou=best["nms_iou"]
+        work_px=cfg.work_px,
+        score_threshold=best["score_threshold"],
+        nms_iou=best["nms_iou"],
+        flip_tta=best["flip_tta"],
     )
     n_params = int(sum(p.numel() for p in net.parameters()))
     meta = {
@@ -248,6 +294,7 @@ def train_cnn_model(
         "n_hold_photos": len(hold_idx),
         "hold_photos": [names[k] for k in hold_idx],
         "seed": seed,
+        "init_state": None if init is None else init.name,
         "config": {k: v for k, v in asdict(cfg).items() if k not in ("threshold_grid", "nms_grid")},
         "n_parameters": n_params,
         "hold": {k: best[k] for k in best if k != "f1"} | {"f1": best["f1"]},
@@ -258,14 +305,15 @@ def train_cnn_model(
     path = None
     if out_folder is not None:
         on_stage("exporting to ONNX")
-        from visnav.vision.button_cnn_torch import export_onnx, predict_maps
+        from visnav.vision.button_cnn_torch import export_onnx, predict_maps, save_state
 
         folder = Path(out_folder)
         folder.mkdir(parents=True, exist_ok=True)
         path = export_onnx(net, folder / "button_cnn.onnx", cfg.work_px, meta)
+        save_state(net, folder / "button_cnn.pt")
         det = CnnButtonDetector(model_path=path)
         probe = images[hold_idx[0]]
-        diff = float(np.max(np.abs(det.forward(probe) - predict_maps(net, probe[None])[0])))
+        diff = float(np.max(np.abs(det._pass(probe) - predict_maps(net, probe[None])[0])))
         metrics["onnx_max_abs_diff"] = diff
         metrics["onnx_bytes"] = path.stat().st_size
         if not diff < 1e-2:

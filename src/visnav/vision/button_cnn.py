@@ -48,6 +48,7 @@ __all__ = [
     "decode_outputs",
     "default_model_path",
     "encode_targets",
+    "merge_flipped",
     "read_onnx_metadata",
 ]
 
@@ -70,6 +71,8 @@ class CnnSettings:
     score_threshold : float, default=0.3, least peak probability of a detection.
     nms_iou : float, default=0.5, IoU above which the lower-scoring of two detections goes.
     max_detections : int, default=300.
+    flip_tta : bool, default=False, average the outputs of the photo and its mirror image
+        (:func:`merge_flipped`; two network passes).
     """
 
     stride: int = 4
@@ -77,6 +80,7 @@ class CnnSettings:
     score_threshold: float = 0.3
     nms_iou: float = 0.5
     max_detections: int = 300
+    flip_tta: bool = False
 
     def __post_init__(self) -> None:
         if self.stride < 1 or self.work_px < 8 * self.stride or self.work_px % (8 * self.stride):
@@ -206,6 +210,18 @@ def decode_outputs(
     return boxes[keep], scores[keep]
 
 
+def merge_flipped(output: ArrayLike, output_of_mirror: ArrayLike) -> NDArray[np.float32]:
+    """The mean of an output (5, h, w) and the output of the horizontally mirrored image, mapped back.
+
+    Mirroring maps cell column ``j`` to ``w - 1 - j`` (the cell centres are symmetric about the image
+    centre when the image width is ``w * stride``) and swaps the left and right box sides.
+    """
+    a = np.asarray(output, np.float32)
+    m = np.asarray(output_of_mirror, np.float32)[:, :, ::-1]
+    back = np.stack([m[0], m[3], m[2], m[1], m[4]])
+    return (a + back) / 2
+
+
 def _varint(buf: bytes, pos: int) -> tuple[int, int]:
     value, shift = 0, 0
     while True:
@@ -294,6 +310,7 @@ class CnnButtonDetector:
     model_path : path or None, default=None
         An ONNX file written by ``visnav train-buttons --method cnn``; ``None``: the shipped network.
     score_threshold, nms_iou : float or None, default=None
+    flip_tta : bool or None, default=None
         Override the model file's settings.
 
     Attributes
@@ -305,6 +322,7 @@ class CnnButtonDetector:
     model_path: str | Path | None = None
     score_threshold: float | None = None
     nms_iou: float | None = None
+    flip_tta: bool | None = None
     settings_: CnnSettings = field(init=False, repr=False)
     metadata_: dict[str, Any] = field(init=False, repr=False)
     _net: Any = field(init=False, repr=False)
@@ -314,15 +332,23 @@ class CnnButtonDetector:
         self._net, settings, self.metadata_ = _load(path)
         over = {
             k: v
-            for k, v in (("score_threshold", self.score_threshold), ("nms_iou", self.nms_iou))
+            for k, v in (
+                ("score_threshold", self.score_threshold),
+                ("nms_iou", self.nms_iou),
+                ("flip_tta", self.flip_tta),
+            )
             if v is not None
         }
         self.settings_ = CnnSettings(**{**settings.__dict__, **over})
 
     def forward(self, work: NDArray[np.uint8]) -> NDArray[np.float32]:
-        """The network's raw output (5, h, w) on a BGR work image (``work_px`` squared)."""
-        blob = cv2.dnn.blobFromImage(work, 1.0 / 255.0)
-        self._net.setInput(blob)
+        """The network's output (5, h, w) on a BGR work image (``work_px`` squared); with ``flip_tta``
+        merged with the mirror image's (:func:`merge_flipped`)."""
+        out = self._pass(work)
+        return merge_flipped(out, self._pass(work[:, ::-1])) if self.settings_.flip_tta else out
+
+    def _pass(self, work: NDArray[np.uint8]) -> NDArray[np.float32]:
+        self._net.setInput(cv2.dnn.blobFromImage(np.ascontiguousarray(work), 1.0 / 255.0))
         return np.asarray(self._net.forward()[0], np.float32)
 
     def detect(self, image: ArrayLike, roi_xyxy: ArrayLike | None = None) -> ButtonDetections:

@@ -29,7 +29,7 @@ from torch.nn import functional as F
 
 from visnav.vision.button_cnn import _RAW_CLIP, ATTRIBUTION, METADATA_KEY
 
-__all__ = ["ButtonNet", "export_onnx", "predict_maps", "ttf_loss"]
+__all__ = ["ButtonNet", "export_onnx", "predict_maps", "save_state", "ttf_loss"]
 
 
 def _cbr(c_in: int, c_out: int, stride: int = 1) -> list[nn.Module]:
@@ -155,3 +155,14 @@ def export_onnx(net: nn.Module, path: str | Path, work_px: int, metadata: dict[s
     model.producer_name = "visnav train-buttons --method cnn"
     model.doc_string = f"visnav button detector; trained on {ATTRIBUTION}"
     return atomic_write_bytes(path, model.SerializeToString())
+
+
+def save_state(net: nn.Module, path: str | Path) -> Path:
+    """Write the PyTorch weights (``state_dict``, batch norm unfolded) atomically, for further training."""
+    import io
+
+    from visnav.io import atomic_write_bytes
+
+    buf = io.BytesIO()
+    torch.save(net.state_dict(), buf)
+    return atomic_write_bytes(path, buf.getvalue())
