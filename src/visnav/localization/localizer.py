@@ -134,6 +134,16 @@ class RoughMapLocalizer:
     pregate_spread_m : float, default=8
         :meth:`frame_candidates` prunes candidates by a loose single-linearisation gate when
         3 std + 1 m of the position is below this (the joint search then stays small).
+    max_assoc_walls, max_assoc_corners : int, default=8
+        :meth:`associate` searches over at most this many walls (most inliers first) and corners
+        (left to right) of a frame; the others are dropped (a city view holds many, and the joint search
+        grows exponentially with them).
+    max_nodes : int, default=5000
+        Budget of the joint search (:func:`~visnav.localization.association.jcbb`) per frame.
+    pregate_probability : float, default=1 - 1e-5
+        Probability of the loose single-linearisation gate of :meth:`frame_candidates`.
+    max_candidates : int or None, default=None
+        Individually compatible pairings kept per observation in the joint search (None: all).
     """
 
     rough_map: RoughMap
@@ -150,6 +160,11 @@ class RoughMapLocalizer:
     wall_cov_scale: float = 1.6
     vp_var_scale: float = 1.5
     corner_cov_scale: float = 1.1
+    max_assoc_walls: int = 8
+    max_assoc_corners: int = 8
+    max_nodes: int = 5000
+    pregate_probability: float = 1 - 1e-5
+    max_candidates: int | None = None
     ekf: EKF | None = None
     history: list[PoseRecord] = field(default_factory=list)
     dropped: dict[str, int] = field(default_factory=lambda: {"wall": 0, "vanishing_point": 0, "corner": 0})
@@ -202,9 +217,11 @@ class RoughMapLocalizer:
     def _unoccluded(self, pose: FloatArray, pts: FloatArray, tol_m: float = 0.25) -> NDArray[np.bool_]:
         d = pts - pose[:2]
         dist = np.hypot(d[:, 0], d[:, 1])
-        hit = np.array(
-            [ray_segment_intersection(pose[:2], [np.arctan2(e[1], e[0])], self._segments)[0] for e in d]
-        )
+        segs = self._segments
+        reach = float(dist.max()) + 1.0 if dist.size else 0.0
+        lo, hi = np.minimum(segs[:, :2], segs[:, 2:]), np.maximum(segs[:, :2], segs[:, 2:])
+        near = np.all((hi >= pose[:2] - reach) & (lo <= pose[:2] + reach), axis=1)
+        hit = ray_segment_intersection(pose[:2], np.arctan2(d[:, 1], d[:, 0]), segs[near])
         return hit >= dist - tol_m
 
     def _in_view(self, pose: FloatArray, pts: FloatArray) -> NDArray[np.bool_]:
@@ -380,6 +397,7 @@ class RoughMapLocalizer:
         n = np.array([-np.sin(w.theta_b_rad), np.cos(w.theta_b_rad)])
         rho0 = w.rho_m - float(n @ c)
         sig = float(np.sqrt(np.mean(b.sigma_vertex_m**2)))
+        sig_dir = self._wall_direction_sigma(w)
 
         def make(pose: FloatArray) -> MeasurementModel:
             return WallModel(
@@ -391,18 +409,33 @@ class RoughMapLocalizer:
                 cov=cov * self.wall_cov_scale,
                 sigma_rho_m=sig,
                 at_robot=pose,
+                sigma_dir_rad=sig_dir,
+                midpoint_rel_xy=w.midpoint_xy - c,
             )
 
         return _Candidate(w.wall_id, w.building, z, make)
+
+    def _wall_direction_sigma(self, w: MapWall) -> float:
+        """Std of a map wall's own direction from its end vertices' independent errors: the two ends'
+        perpendicular errors (each ``sigma_v``) over the length, ``sqrt(2) sigma_v / L`` [rad]."""
+        b = self.rough_map.buildings[w.building]
+        sv = float(np.sqrt(np.mean(b.sigma_vertex_m**2)))
+        return float(np.sqrt(2.0) * sv / max(w.length_m, 1.0))
+
+    def _vp_model(self, obs: Any, w: MapWall) -> VanishingPointModel:
+        """The VP model of observation ``obs`` paired with map wall ``w``: the skyline fit's variance
+        (times ``vp_var_scale``) plus the map wall's own direction variance (per-vertex noise)."""
+        s2 = float(obs.sigma_rad) ** 2 * self.vp_var_scale + self._wall_direction_sigma(w) ** 2
+        return VanishingPointModel(sigma_rad=float(np.sqrt(s2)))
 
     def update_vanishing_points(self, vps: Sequence[Any]) -> FeatureUpdate:
         """Fuse vanishing points (``theta_vp_rad``, ``sigma_rad``): ``z = pi/2 + theta_b - theta_vp``."""
         vis = self.visible_walls(self.pose)
         cands = []
         for obs in vps:
-            model = VanishingPointModel(sigma_rad=float(obs.sigma_rad) * np.sqrt(self.vp_var_scale))
             row = []
             for w in vis:
+                model = self._vp_model(obs, w)
                 z = VanishingPointModel.measurement(w.theta_b_rad, float(obs.theta_vp_rad))
                 row.append(_Candidate(w.wall_id, w.building, z, cast(_MakeModel, lambda pose, m=model: m)))
             cands.append(row)
@@ -470,11 +503,13 @@ class RoughMapLocalizer:
             out["wall"].append(row)
         seen: dict[tuple[int, int], MapWall] = {}
         for w in rough:  # one VP candidate per building and wall direction (mod pi)
-            seen.setdefault((w.building, int(round(np.rad2deg(w.theta_b_rad % np.pi))) % 180), w)
+            key = (w.building, int(round(np.rad2deg(w.theta_b_rad % np.pi))) % 180)
+            if key not in seen or w.length_m > seen[key].length_m:  # the longest: the surest direction
+                seen[key] = w
         for i, obs in enumerate(vps):
-            model = VanishingPointModel(sigma_rad=float(obs.sigma_rad) * np.sqrt(self.vp_var_scale))
             row = []
             for w in seen.values():
+                model = self._vp_model(obs, w)
                 z = VanishingPointModel.measurement(w.theta_b_rad, float(obs.theta_vp_rad))
                 make = cast(_MakeModel, lambda pose, m=model: m)
                 row.append(Pairing(i, w.wall_id, w.building, z, make, "vanishing_point"))
@@ -496,7 +531,8 @@ class RoughMapLocalizer:
                     [
                         p
                         for p in row
-                        if self.mahalanobis(p.z, p.make(pose), p.building) <= chi2_gate(1 - 1e-5, p.z.size)
+                        if self.mahalanobis(p.z, p.make(pose), p.building)
+                        <= chi2_gate(self.pregate_probability, p.z.size)
                     ]
                     for row in out[kind]
                 ]
@@ -534,7 +570,7 @@ class RoughMapLocalizer:
         vps: Sequence[Any] = (),
         corners: Sequence[Any] = (),
         *,
-        max_nodes: int = 5000,
+        max_nodes: int | None = None,
     ) -> FrameAssociation:
         """Joint association of a frame; no state change.
 
@@ -545,8 +581,9 @@ class RoughMapLocalizer:
         walls), gated at the joint solution, nearest first.
         """
         cands = self.frame_candidates(walls, vps, corners)
-        order = [("wall", int(i)) for i in np.argsort([-getattr(w, "n_inliers", 0) for w in walls])]
-        order += [("corner", i) for i in range(len(corners))]
+        by_support = np.argsort([-getattr(w, "n_inliers", 0) for w in walls], kind="stable")
+        order = [("wall", int(i)) for i in by_support[: self.max_assoc_walls]]
+        order += [("corner", i) for i in range(min(len(corners), self.max_assoc_corners))]
         rows = [cands[k][i] for k, i in order]
         x0, P0, slots = self._substate([p.building for row in rows for p in row])
         obs_of = {("wall", i): o for i, o in enumerate(walls)} | {
@@ -563,8 +600,9 @@ class RoughMapLocalizer:
             slots,
             rows,
             gate_probability=self.gate_probability,
-            max_nodes=max_nodes,
+            max_nodes=self.max_nodes if max_nodes is None else max_nodes,
             admissible=admissible,
+            max_candidates=self.max_candidates,
         )
         per: dict[str, list[Pairing | None]] = {
             "wall": [None] * len(walls),
