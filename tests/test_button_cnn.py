@@ -22,6 +22,7 @@ from visnav.vision.button_cnn import (
     decode_outputs,
     default_model_path,
     encode_targets,
+    merge_flipped,
     read_onnx_metadata,
 )
 from visnav.vision.button_cnn_data import AugmentConfig, augment, make_batch
@@ -135,6 +136,45 @@ def test_model_selection_finds_the_perfect_setting():
     t = encode_targets(BOXES, (320, 320))
     best = select_settings(_perfect_output(t)[None], [BOXES], (0.2, 0.5), (0.5,))
     assert best["precision"] == 1.0 and best["recall"] == 1.0 and best["nms_iou"] == 0.5
+
+
+def test_merge_flipped_maps_the_mirror_output_back():
+    t = encode_targets(BOXES, (320, 320))
+    out = _perfect_output(t)
+    mirrored = BOXES.copy()
+    mirrored[:, [0, 2]] = 320 - BOXES[:, [2, 0]]
+    out_m = _perfect_output(encode_targets(mirrored, (320, 320)))
+    merged = merge_flipped(out, out_m)
+    assert merged.shape == out.shape
+    boxes, _ = decode_outputs(merged, score_threshold=0.5, nms_iou=0.5)
+    assert len(boxes) == len(BOXES)
+    assert np.all(box_iou(boxes, BOXES).max(axis=1) > 0.9)
+    from visnav.pipelines.buttons_cnn_train import select_settings
+
+    best = select_settings(out[None], [BOXES], (0.5,), (0.5,), mirror_maps=out_m[None])
+    assert best["recall"] == 1.0 and isinstance(best["flip_tta"], bool)
+
+
+def test_tiny_training_run_exports_a_matching_onnx_and_resumes(tmp_path, require_extra):
+    """PyTorch path (visnav[train]): one epoch on 10 rendered photos, export, cv2.dnn agrees, --init."""
+    require_extra("torch", "train")
+    require_extra("onnx", "train")
+    from test_button_learned import _yolo_folder
+    from visnav.pipelines.buttons_cnn_train import CnnTrainingConfig, train_cnn_model
+
+    split = _yolo_folder(tmp_path / "photos", n=10)
+    cfg = CnnTrainingConfig(epochs=1, batch=2, eval_every=1)
+    path, m = train_cnn_model(split, tmp_path / "a", seed=3, config=cfg)
+    assert path is not None and path.is_file() and (tmp_path / "a" / "button_cnn.pt").is_file()
+    assert m["onnx_max_abs_diff"] < 1e-2 and m["n_hold_photos"] == 2 and m["seed"] == 3
+    det = CnnButtonDetector(model_path=path)
+    assert ATTRIBUTION in det.metadata_["attribution"] and det.settings_.flip_tta == m["settings"]["flip_tta"]
+    assert len(det.metadata_["hold_photos"]) == 2
+    path2, m2 = train_cnn_model(
+        split, tmp_path / "b", seed=3, config=cfg, init_state=tmp_path / "a" / "button_cnn.pt"
+    )
+    assert m2["init_state"] == "button_cnn.pt"
+    assert CnnButtonDetector(model_path=path2).metadata_["hold_photos"] == det.metadata_["hold_photos"]
 
 
 # ---- the ONNX file and cv2.dnn ----------------------------------------------------------------------
