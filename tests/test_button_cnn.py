@@ -163,7 +163,7 @@ def test_tiny_training_run_exports_a_matching_onnx_and_resumes(tmp_path, require
     from visnav.pipelines.buttons_cnn_train import CnnTrainingConfig, train_cnn_model
 
     split = _yolo_folder(tmp_path / "photos", n=10)
-    cfg = CnnTrainingConfig(epochs=1, batch=2, eval_every=1)
+    cfg = CnnTrainingConfig(epochs=1, batch=2, eval_every=1, widths=(8, 8, 8, 16, 16), crop_px=128)
     path, m = train_cnn_model(split, tmp_path / "a", seed=3, config=cfg)
     assert path is not None and path.is_file() and (tmp_path / "a" / "button_cnn.pt").is_file()
     assert m["onnx_max_abs_diff"] < 1e-2 and m["n_hold_photos"] == 2 and m["seed"] == 3
@@ -260,7 +260,7 @@ def test_cli_train_cnn_without_torch_is_one_line(tmp_path, capsys, monkeypatch):
 
     monkeypatch.setitem(sys.modules, "torch", None)  # as on a machine without visnav[train]
     with pytest.raises(SystemExit) as exc:
-        main(["train-buttons", "--dir", str(tmp_path), "--out", str(tmp_path / "run")])
+        main(["train-buttons", "--dir", str(tmp_path), "--method", "cnn", "--out", str(tmp_path / "run")])
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert "pip install 'visnav[train]'" in err and "Traceback" not in err

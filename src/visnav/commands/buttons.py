@@ -127,10 +127,10 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
                 help=(
                     "cnn: the convolutional detector (PyTorch, needs pip install 'visnav[train]'; writes "
                     "button_cnn.onnx); learned: the candidate + perceptron detector (writes "
-                    "button_detector.npz)."
+                    "button_detector.npz; the default: better on the tune split)."
                 )
             ),
-        ] = "cnn",
+        ] = "learned",
         rendered: Annotated[
             int,
             typer.Option("--rendered", min=0, help="Rendered panels added to the training photos (learned)."),
