@@ -14,8 +14,9 @@
    PyTorch output on a held-out photo.
 
 The shipped ``visnav/data/button_cnn.onnx`` is the output of
-``visnav train-buttons --method cnn --epochs 8 --dir $VISNAV_DATA/elevator_buttons_sunmoon/train --seed 0``
-(8 epochs: what the 2-core shared development machine could train in the time; the default is 32).
+``visnav train-buttons --method cnn --epochs 8 --dir $VISNAV_DATA/elevator_buttons_sunmoon/train --seed 0
+--out RUN1`` followed by the same command with ``--init RUN1/button_cnn.pt --out RUN2`` (8 + 8 epochs:
+what the 2-core shared development machine could train in the time; the default is 32).
 """
 
 from __future__ import annotations
