@@ -8,9 +8,12 @@ from typing import Annotated
 import typer
 
 from visnav.commands.common import (
+    LogOption,
     OutOption,
     OverwriteOption,
+    RerunOption,
     SeedOption,
+    check_log,
     check_out,
     command_run,
     print_summary,
@@ -63,8 +66,11 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         seed: SeedOption = 0,
         out: OutOption = None,
         overwrite: OverwriteOption = False,
+        log: LogOption = None,
+        rerun: RerunOption = None,
     ) -> None:
         """Precision and recall of button detection on annotated elevator-panel photos."""
+        check_log(log, rerun)
         from visnav.datasets.paths import dataset_dir
         from visnav.errors import ConfigError, require_dir, require_file
         from visnav.pipelines.buttons_eval import MODES, evaluate_buttons
@@ -81,7 +87,9 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             require_file(model, "button model", "--model")
         config = {"dir": folder_in, "iou": iou, "mode": mode, "train_dir": train_dir, "model": model}
         with (
-            command_run(out, "eval-buttons", overwrite=overwrite, seed=seed, config=config) as folder,
+            command_run(
+                out, "eval-buttons", overwrite=overwrite, seed=seed, config=config, log=log, rerun=rerun
+            ) as folder,
             stages(total=4 if mode in ("verifier", "synthetic") else 3) as on_stage,
         ):
             metrics = evaluate_buttons(
