@@ -45,6 +45,23 @@ class Problem:
     landmarks: dict[int, np.ndarray]
 
 
+def ring_of_landmarks_seen(t, poses, odo, rng) -> Problem:  # noqa: ANN001
+    """Eight landmarks on a 4 m circle about the path's centre, bearings at 5 Hz within 60 deg and 8 m."""
+    ang = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    centre = poses[:, :2].mean(axis=0)
+    lms = {10 + j: centre + 4.0 * np.array([np.cos(a), np.sin(a)]) for j, a in enumerate(ang)}
+    ts, ids, zs = [], [], []
+    for i in range(0, t.size, 4):  # 5 Hz camera
+        for lid, p in lms.items():
+            d = p - poses[i, :2]
+            b = wrap_angle(np.arctan2(d[1], d[0]) - poses[i, 2])
+            if abs(b) < np.radians(60) and np.hypot(*d) < 8.0:
+                ts.append(t[i])
+                ids.append(lid)
+                zs.append(float(b + SIGMA * rng.standard_normal()))
+    return Problem(Trajectory(t, poses), odo, np.array(ts), np.array(ids), np.array(zs), lms)
+
+
 def make_problem(seed: int, duration_s: float = 60.0) -> Problem:
     """A robot driving a loop among 8 landmarks; odometry with a 4 % turn bias and noise; bearings in a
     +-60 degree field of view up to 8 m at 5 Hz, sigma 0.01 rad. All draws from one seeded Generator."""
@@ -59,19 +76,7 @@ def make_problem(seed: int, duration_s: float = 60.0) -> Problem:
     odo = OdometryLog(
         t, v * (1 + 0.02 * rng.standard_normal(t.size)), w * 1.04 + 0.02 * rng.standard_normal(t.size)
     )
-    ang = np.linspace(0, 2 * np.pi, 8, endpoint=False)
-    centre = poses[:, :2].mean(axis=0)
-    lms = {10 + j: centre + 4.0 * np.array([np.cos(a), np.sin(a)]) for j, a in enumerate(ang)}
-    ts, ids, zs = [], [], []
-    for i in range(0, t.size, 4):  # 5 Hz camera
-        for lid, p in lms.items():
-            d = p - poses[i, :2]
-            b = wrap_angle(np.arctan2(d[1], d[0]) - poses[i, 2])
-            if abs(b) < np.radians(60) and np.hypot(*d) < 8.0:
-                ts.append(t[i])
-                ids.append(lid)
-                zs.append(float(b + SIGMA * rng.standard_normal()))
-    return Problem(Trajectory(t, poses), odo, np.array(ts), np.array(ids), np.array(zs), lms)
+    return ring_of_landmarks_seen(t, poses, odo, rng)
 
 
 def consistent_problem(seed: int, duration_s: float = 60.0) -> Problem:
@@ -91,19 +96,7 @@ def consistent_problem(seed: int, duration_s: float = 60.0) -> Problem:
     for i in range(1, t.size):
         poses[i] = arc_step(poses[i - 1], v[i - 1] * dt, w[i - 1] * dt)
     odo = OdometryLog(t, v + noise[:, 0], w + noise[:, 1])
-    ang = np.linspace(0, 2 * np.pi, 8, endpoint=False)
-    centre = poses[:, :2].mean(axis=0)
-    lms = {10 + j: centre + 4.0 * np.array([np.cos(a), np.sin(a)]) for j, a in enumerate(ang)}
-    ts, ids, zs = [], [], []
-    for i in range(0, t.size, 4):
-        for lid, p in lms.items():
-            d = p - poses[i, :2]
-            b = wrap_angle(np.arctan2(d[1], d[0]) - poses[i, 2])
-            if abs(b) < np.radians(60) and np.hypot(*d) < 8.0:
-                ts.append(t[i])
-                ids.append(lid)
-                zs.append(float(b + SIGMA * rng.standard_normal()))
-    return Problem(Trajectory(t, poses), odo, np.array(ts), np.array(ids), np.array(zs), lms)
+    return ring_of_landmarks_seen(t, poses, odo, rng)
 
 
 def smoother(**kw) -> BearingOnlySmoother:
