@@ -45,13 +45,14 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/runner.py
 
 evaluate: $(STAMP)
-	$(BIN)/python benchmarks/slam_mrclam.py
-	$(BIN)/python benchmarks/gtsam_mrclam.py
-	$(BIN)/python benchmarks/slam_smoother_mrclam.py --estimators smoother
-	$(BIN)/python benchmarks/slam_consistency.py
-	$(BIN)/python benchmarks/localize_montecarlo.py
-	$(BIN)/python benchmarks/teach_trials.py --trials 50
-	$(BIN)/python benchmarks/detection.py
+	$(BIN)/python benchmarks/slam_smoother_mrclam.py --estimators smoother,ekf-inverse-depth,gtsam --workers 2
+	$(BIN)/python benchmarks/slam_consistency.py --runs 50 --workers 2
+	for s in 0 100 101 102; do $(BIN)/python benchmarks/slam_realtime.py --seed $$s || exit 1; done
+	for f in intel aces freiburg-079; do $(BIN)/visnav grid --carmen $${VISNAV_DATA:-../shared/datasets}/carmen_logs/$$f-corrected.log.gz --out runs/grid-$$f --overwrite || exit 1; done
+	$(BIN)/python benchmarks/localize_montecarlo.py --runs 50 --jobs 2
+	$(BIN)/visnav teach elevator --trials 50 --seed 7 --jobs 2 --out runs/teach-trials-seed7 --overwrite
+	$(BIN)/python benchmarks/detection.py --split valid --skip-voc --skip-sim
+	$(BIN)/visnav attend eval --task all --seed 0 --seeds 3 --runs 20 --workers 2 --methods select,select@0.8,select@1,all,single,random,greedy,logreg --out runs/attend-eval --overwrite
 	$(BIN)/python benchmarks/attention_sklearn.py
 	$(BIN)/python benchmarks/recognition_user_photos.py
 
