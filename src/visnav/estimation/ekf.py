@@ -314,8 +314,6 @@ class EKF:
         nu = model.residual(z_arr, z_pred)
         if dim == 1 and self._x.shape[0] <= DENSE_MAX_N:
             return self._update_scalar_dense(nu, H, r, start, k, model, gate_probability)
-        if dim == 1 and not self.joseph:
-            return self._update_scalar_lower(nu, H, r, start, k, model, gate_probability)
         H_r, H_l = H[:, :r], H[:, r:]
 
         PHt = self._columns(0, r) @ H_r.T  # (n, m) = P H^T, H sparse
@@ -402,45 +400,6 @@ class EKF:
         blas.dscal(1.0 / math.sqrt(s), PHt)  # in place: w = P H^T / sqrt(s), so that K S K^T = w w^T
         # alpha = -1 is exact, so entries (i, j) and (j, i) round the same product: P stays symmetric
         _in_place(blas.dger(-1.0, PHt, PHt, a=P, overwrite_a=1), P)
-        return UpdateResult(True, nis, nu, np.array([[s]]), threshold)
-
-    def _update_scalar_lower(
-        self,
-        nu: FloatArray,
-        H: FloatArray,
-        r: int,
-        start: int,
-        k: int,
-        model: MeasurementModel,
-        gate_probability: float | None,
-    ) -> UpdateResult:
-        """Eq. 11-14 for one scalar measurement on the lower triangle (large states).
-
-        ``P H^T`` is gathered from the r robot and k landmark columns (O(n (r + k))); then
-        ``P <- P - w w^T`` with ``w = P H^T / sqrt(s)`` is one in-place BLAS ``dsyr``: the same
-        arithmetic as the general path, without its matrix-shaped temporaries.
-        """
-        h = H[0]
-        PHt = self._columns(0, r) @ h[:r]  # (n,)
-        if k:
-            PHt += self._columns(start, start + k) @ h[r:]
-        s = self._scalar_noise_variance(model) + PHt[:r].dot(h[:r])
-        if k:
-            s += PHt[start : start + k].dot(h[r:])
-        if not s > 0:
-            raise np.linalg.LinAlgError(f"innovation variance {s} is not positive")
-        innovation = float(nu[0])
-        nis = innovation * innovation / s
-        threshold = chi2_gate(gate_probability, 1) if gate_probability is not None else np.inf
-        if nis > threshold:
-            return UpdateResult(False, nis, nu, np.array([[s]]), threshold)
-        x = self._x
-        _in_place(blas.daxpy(PHt, x, a=innovation / s), x)  # x <- x + K nu, K = P H^T / s
-        theta = math.remainder(x[2], _TWO_PI)
-        x[2] = theta - _TWO_PI if theta >= math.pi else theta
-        blas.dscal(1.0 / math.sqrt(s), PHt)
-        self._L = _syr(-1.0, PHt, self._L)
-        self._upper_valid = False
         return UpdateResult(True, nis, nu, np.array([[s]]), threshold)
 
     def _scalar_noise_variance(self, model: MeasurementModel) -> float:
