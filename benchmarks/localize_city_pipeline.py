@@ -16,20 +16,15 @@ from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 
 import numpy as np
 
+from visnav.datasets.paths import dataset_dir
 from visnav.pipelines.city import CityCalibration, build_city, city_frontend, load_map, make_rig
 from visnav.sim.city import render_city_stereo
 
-TUNE_MAP = (
-    Path(__file__).resolve().parents[2]
-    / "shared"
-    / "datasets"
-    / "osm"
-    / ("karlsruhe_kitti_2011_09_26_drive_0005.osm")
-)
+#: The tune city of the calibration (docs/evaluation.md), found through VISNAV_DATA like every dataset.
+TUNE_MAP_NAME = "karlsruhe_kitti_2011_09_26_drive_0005.osm"
 
 
 def _median_s(fn, repeats: int) -> float:
@@ -44,10 +39,10 @@ def _median_s(fn, repeats: int) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=10)
-    ap.add_argument("--map", default=str(TUNE_MAP))
+    ap.add_argument("--map", default=None, help=f"default: $VISNAV_DATA/osm/{TUNE_MAP_NAME}")
     ap.add_argument("--frame", type=int, default=10, help="route frame to render")
     a = ap.parse_args()
-    rough = load_map(a.map)
+    rough = load_map(a.map or dataset_dir("osm") / TUNE_MAP_NAME)
     rig = make_rig("kitti")
     city = build_city(rough, np.random.default_rng([1, 0]), frame_every_m=10.0)
     pose = city.ground_truth.poses[city.frame_steps[a.frame]]
