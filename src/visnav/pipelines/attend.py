@@ -31,7 +31,7 @@ import itertools
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -115,6 +115,18 @@ class AttendSettings:
             n_runs=3,
             sweep_thresholds=(),
             sweep_gains=(),
+            random_sizes=(),
+            greedy_sizes=(),
+            joint=False,
+            methods=("select", "all", "single", "random"),
+        )
+
+    @classmethod
+    def demo(cls) -> AttendSettings:
+        """The benchmark's bank and training sizes, the claim's four methods, 10 runs, no sweeps."""
+        return cls(
+            n_runs=10,
+            sweep_thresholds=(),
             random_sizes=(),
             greedy_sizes=(),
             joint=False,
@@ -763,15 +775,7 @@ def demo_section(
     """The attention benchmark for ``visnav demo``: one task (``poster-door``), one seed, the benchmark's
     bank and training sizes, 10 closed-loop runs of the four methods of the claims (about 40 s)."""
     folder.mkdir(parents=True, exist_ok=True)
-    settings = replace(
-        AttendSettings(),
-        n_runs=10,
-        sweep_thresholds=(),
-        random_sizes=(),
-        greedy_sizes=(),
-        joint=False,
-        methods=("select", "all", "single", "random"),
-    )
+    settings = AttendSettings.demo()
     return evaluate_tasks(
         folder,
         ["poster-door"],
