@@ -1,7 +1,9 @@
 """One bearing update of the EKF: visnav vs two dense textbook updates vs the BLAS floor.
 
 (a) ours   : ``EKF.update`` with a :class:`BearingModel` (sparse H; the full symmetric matrix for
-             small states, in-place ``dsyr`` on the lower triangle for large ones).
+             small states; for large ones the lower triangle, with up to ``DEFERRED_RANK`` updates
+             held and folded in by one ``dsyrk``). ``ours_rank1`` is the same filter folding every
+             update at once (``deferred_rank=1``: one in-place ``dsyr`` per update).
 (b) dense  : the whole update as PythonRobotics and FilterPy write it: h(x), a full 1 x n H,
              ``K = P H^T S^-1``, ``P <- (I - K H) P`` (O(n^3)).
 (c) dense2 : the competent dense update, same h(x) and full H, ``P <- P - K (P H^T)^T`` then
@@ -13,8 +15,10 @@
 Targets (issue 11): ``ours_over_floor <= 1.2`` at N = 1000 and ``dense_over_ours >= 2`` at N = 12.
 
 Run: ``make bench`` or ``python benchmarks/ekf_update.py [--sizes 12 100 1000]``.
-All are timed in the same process; ours and each other method alternate call by call so that both
-see the same cache and machine state. We print medians.
+All are timed in the same process; ours and each other method alternate so that both see the same
+cache and machine state. We print medians. For large states, where updates are deferred, ours and the
+floor are timed over streams of :data:`STREAM` calls (the median stream time divided by its length), so
+that the folds inside a stream are paid: a per-call median would hide them.
 """
 
 from __future__ import annotations
@@ -28,7 +32,12 @@ from scipy.linalg import blas
 from threadpoolctl import threadpool_limits
 
 from visnav.estimation import EKF, BearingModel
+from visnav.estimation.ekf import DEFERRED_RANK, DENSE_MAX_N
 from visnav.estimation.reference import dense_update
+
+#: Calls per timed stream for large states: a multiple of ``DEFERRED_RANK``, so that every stream holds
+#: the same number of folds.
+STREAM = 4 * DEFERRED_RANK
 
 
 def _median_time_s(fn, min_total_s: float = 0.3, max_reps: int = 20000) -> float:
@@ -68,8 +77,8 @@ def _problem(n_landmarks: int, rng: np.random.Generator):
     return x, P
 
 
-def _make_ekf(x, P):
-    ekf = EKF(x[:3], P[:3, :3])
+def _make_ekf(x, P, deferred_rank: int = DEFERRED_RANK):
+    ekf = EKF(x[:3], P[:3, :3], deferred_rank=deferred_rank)
     for i in range((x.size - 3) // 2):
         s = 3 + 2 * i
         ekf.add_landmark(i, x[s : s + 2], P[s : s + 2, s : s + 2], cross_cov=P[s : s + 2, :s])
@@ -98,23 +107,41 @@ def bench(n_landmarks: int, rng: np.random.Generator) -> dict[str, float]:
     s = 3 + 2 * lm
     z = model.predict(x[:3], x[s : s + 2]) + 0.001
 
-    def ours() -> None:
-        ekf.update(z, model, landmark_id=lm)
-
     P_f = np.asfortranarray(P)
     v = rng.normal(size=x.size) * 1e-6
     big = x.size > 1000
-    t_ours, t_floor = _interleaved_medians_s(
-        ours, lambda: blas.dsyr(-1.0, v, lower=1, a=P_f, overwrite_a=1), min_total_s=2.0 if big else 0.6
+    calls = STREAM if x.size > DENSE_MAX_N else 1
+    ekf_rank1 = _make_ekf(x, P, deferred_rank=1)
+
+    def ours() -> None:
+        for _ in range(calls):
+            ekf.update(z, model, landmark_id=lm)
+
+    def ours_rank1() -> None:
+        for _ in range(calls):
+            ekf_rank1.update(z, model, landmark_id=lm)
+
+    def floor() -> None:
+        for _ in range(calls):
+            blas.dsyr(-1.0, v, lower=1, a=P_f, overwrite_a=1)
+
+    def per_call(fn_a, fn_b, min_total_s: float, calls_b: int = calls) -> tuple[float, float]:
+        t_a, t_b = _interleaved_medians_s(fn_a, fn_b, min_total_s=min_total_s)
+        return t_a / calls, t_b / calls_b
+
+    t_ours, t_floor = per_call(ours, floor, 4.0 if big else 0.6)
+    t_rank1, t_floor1 = per_call(ours_rank1, floor, 4.0 if big else 0.6)
+    # one dense call beside one stream of ours: 64 dense updates at N = 1000 would take 16 s
+    t_ours_b, t_dense = per_call(
+        ours, lambda: _textbook_update(x, P, z, model, s, False), 3.0 if big else 0.6, calls_b=1
     )
-    t_ours_b, t_dense = _interleaved_medians_s(
-        ours, lambda: _textbook_update(x, P, z, model, s, False), min_total_s=3.0 if big else 0.6
-    )
-    t_ours_c, t_dense2 = _interleaved_medians_s(
-        ours, lambda: _textbook_update(x, P, z, model, s, True), min_total_s=2.0 if big else 0.6
+    t_ours_c, t_dense2 = per_call(
+        ours, lambda: _textbook_update(x, P, z, model, s, True), 2.0 if big else 0.6, calls_b=1
     )
     return {
         "ours_ms": t_ours * 1e3,
+        "ours_rank1_ms": t_rank1 * 1e3,
+        "ours_rank1_over_floor": t_rank1 / t_floor1,
         "floor_ms": t_floor * 1e3,
         "dense_ms": t_dense * 1e3,
         "dense2_ms": t_dense2 * 1e3,
@@ -143,7 +170,8 @@ def main() -> None:
         print(
             f"N={n} ours_ms={r['ours_ms']:.4f} dense_ms={r['dense_ms']:.4f} dense2_ms={r['dense2_ms']:.4f} "
             f"floor_ms={r['floor_ms']:.4f} ours_over_floor={r['ours_over_floor']:.2f} "
-            f"dense_over_ours={r['dense_over_ours']:.2f} dense2_over_ours={r['dense2_over_ours']:.2f}"
+            f"dense_over_ours={r['dense_over_ours']:.2f} dense2_over_ours={r['dense2_over_ours']:.2f} "
+            f"ours_rank1_ms={r['ours_rank1_ms']:.4f} ours_rank1_over_floor={r['ours_rank1_over_floor']:.2f}"
         )
 
 

@@ -503,3 +503,84 @@ def test_robot_block_shape_errors():
     ekf = EKF(np.zeros(5), np.eye(5))
     with pytest.raises(ValueError, match="robot block has 5"):
         ekf.predict(UnicycleModel(), [0.1, 0.0], 0.1)
+
+
+def test_deferred_updates_match_dense_textbook_through_every_operation(monkeypatch):
+    """Large-state layout with deferred updates (forced at small n): predictions, scalar and 2-D
+    updates, gate rejections, block and column reads, landmark insertion and removal, interleaved at
+    random while updates are pending, against the dense reference; and the same filter folding
+    every update at once (``deferred_rank=1``) gives the same numbers."""
+    monkeypatch.setattr(ekf_module, "DENSE_MAX_N", 0)
+    rng = np.random.default_rng(11)
+    ekf, x, P = _random_ekf(rng, 12)
+    eager = EKF(x[:3], P[:3, :3], deferred_rank=1)
+    for i in range(12):
+        s = 3 + 2 * i
+        eager.add_landmark(100 + i, x[s : s + 2], P[s : s + 2, s : s + 2], cross_cov=P[s : s + 2, :s])
+    reference = _DenseReference(ekf)
+    ids = list(range(100, 112))
+    bearing = BearingModel(sigma_rad=0.02)
+    range_bearing = RangeBearingModel(sigma_range_m=0.05, sigma_bearing_rad=0.02)
+    motion = UnicycleModel(sigma_v_mps=0.02, sigma_omega_radps=0.02)
+    saw_pending = 0
+    for step in range(1500):
+        op = rng.random()
+        if op < 0.3:
+            u = rng.normal([0.2, 0.0], [0.05, 0.3])
+            for f in (ekf, eager):
+                f.predict(motion, u, 0.1)
+            reference.predict(motion, u, 0.1)
+        elif op < 0.85:
+            lid = ids[int(rng.integers(len(ids)))]
+            start = ekf.landmark_slot(lid)[0]
+            model = bearing if rng.random() < 0.6 else range_bearing
+            z = model.predict(reference.x[:3], reference.x[start : start + 2])
+            z = z + rng.normal(scale=0.02, size=model.dim)
+            if rng.random() < 0.05:
+                z = z + 1.0  # an outlier the gate must reject, leaving the state as it was
+            results = [f.update(z, model, landmark_id=lid, gate_probability=0.999) for f in (ekf, eager)]
+            assert results[0].accepted == results[1].accepted
+            assert results[0].nis == pytest.approx(results[1].nis, rel=1e-9)
+            if results[0].accepted:
+                reference.update(z, model, start)
+        elif op < 0.93:
+            lid = ids[int(rng.integers(len(ids)))]
+            start = ekf.landmark_slot(lid)[0]
+            np.testing.assert_allclose(
+                ekf.landmark_cov(lid),
+                reference.P[start : start + 2, start : start + 2],
+                rtol=1e-7,
+                atol=1e-12,
+            )
+            np.testing.assert_allclose(ekf.robot_cov, reference.P[:3, :3], rtol=1e-7, atol=1e-12)
+            np.testing.assert_allclose(ekf.robot_cross_cov(), reference.P[:3], rtol=1e-7, atol=1e-12)
+            idx = np.r_[start : start + 2, 0:3]
+            np.testing.assert_allclose(
+                ekf.marginal_cov(idx), reference.P[np.ix_(idx, idx)], rtol=1e-7, atol=1e-12
+            )
+        elif op < 0.97 and len(ids) > 4:
+            lid = ids.pop(int(rng.integers(len(ids))))
+            start = ekf.landmark_slot(lid)[0]
+            keep = np.r_[0:start, start + 2 : reference.x.size]
+            reference.x, reference.P = reference.x[keep], reference.P[np.ix_(keep, keep)]
+            for f in (ekf, eager):
+                f.remove_landmark(lid)
+        else:
+            lid = 200 + step
+            mean = rng.uniform(-5, 5, 2)
+            cross = 0.5 * ekf.robot_cross_cov()[:2]  # as if l = 0.5 (x, y) + noise: P stays PD
+            cov = 0.25 * ekf.robot_cov[:2, :2] + 0.05 * np.eye(2)
+            for f in (ekf, eager):
+                f.add_landmark(lid, mean, cov, cross_cov=cross)
+            ids.append(lid)
+            n = reference.x.size
+            reference.x = np.concatenate([reference.x, mean])
+            P_new = np.zeros((n + 2, n + 2))
+            P_new[:n, :n], P_new[n:, n:], P_new[n:, :n], P_new[:n, n:] = reference.P, cov, cross, cross.T
+            reference.P = P_new
+        saw_pending = max(saw_pending, ekf._pending)
+    assert saw_pending > 8  # the deferred path was exercised, several updates held at once
+    np.testing.assert_allclose(ekf.x, reference.x, rtol=1e-8, atol=1e-9)
+    np.testing.assert_allclose(ekf.P, reference.P, rtol=1e-6, atol=1e-11)
+    np.testing.assert_allclose(ekf.P, eager.P, rtol=1e-9, atol=1e-13)
+    np.testing.assert_allclose(ekf.x, eager.x, rtol=1e-11, atol=1e-12)

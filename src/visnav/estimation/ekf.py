@@ -17,7 +17,13 @@ The filter exploits the structure of SLAM:
 
 Storage: ``P`` is kept in a Fortran-ordered array. Above :data:`DENSE_MAX_N` states only its lower
 triangle is kept up to date (the layout BLAS's symmetric routines update in place) and the strict
-upper triangle is filled when :attr:`EKF.P` is read. Up to :data:`DENSE_MAX_N` states (the paper's
+upper triangle is filled when :attr:`EKF.P` is read. There, updates are also *deferred*: the filter
+holds ``P = L - U U^T`` with ``U`` (n x c, c <= :data:`DEFERRED_RANK`) the stacked ``W = P H^T L_S^-T``
+of the last updates, and folds ``U`` into ``L`` with one rank-c ``dsyrk`` (one pass over P for c
+updates instead of c passes) when ``U`` is full or the whole ``P`` is read. Until then the columns,
+blocks and gains an update needs are corrected by ``U`` (O(n c)), and a prediction maps the robot rows
+of ``U`` through ``F_x`` (``T P T^T = T L T^T - (T U)(T U)^T``): every result is exact, the same
+arithmetic regrouped. Up to :data:`DENSE_MAX_N` states (the paper's
 12-landmark map has 27) both triangles are kept, exactly symmetric, and an update is a handful of
 NumPy/BLAS calls on the full matrix: there, call overhead costs more than the arithmetic.
 """
@@ -43,6 +49,10 @@ _MIRROR_BLOCK = 256
 #: ``benchmarks/ekf_update.py``: the full-matrix path was faster up to n = 303 (150 landmarks) and the
 #: lower-triangle path from about n = 400 on (2-core dev machine, loaded; the crossover was noisy).
 DENSE_MAX_N = 256
+#: Most updates held as ``U`` before one ``dsyrk`` folds them into the lower triangle (large states).
+#: Chosen at n = 2003 (1000 landmarks, streams of 128 bearing updates, 2-core dev machine): per update
+#: 0.38 ms at rank 4, 0.28 at 8, 0.21 at 16, 0.19 at 32 and at 64; memory for ``U`` grows with it.
+DEFERRED_RANK = 32
 _TWO_PI = 2.0 * math.pi
 
 
@@ -92,6 +102,10 @@ class EKF:
         subtracts as much as the standard form, so it buys no protection against round-off here and
         is offered for comparison with textbooks. The dense factored product (O(n^3)) is
         :func:`visnav.estimation.reference.dense_joseph_update`.
+    deferred_rank : int, default=:data:`DEFERRED_RANK`
+        Above :data:`DENSE_MAX_N` states, how many rank-one terms of the covariance update are held
+        before one ``dsyrk`` folds them into ``P`` (see the module docstring); 1 folds each update at
+        once.
 
     Examples
     --------
@@ -103,7 +117,14 @@ class EKF:
     True
     """
 
-    def __init__(self, robot_mean: ArrayLike, robot_cov: ArrayLike, *, joseph: bool = False) -> None:
+    def __init__(
+        self,
+        robot_mean: ArrayLike,
+        robot_cov: ArrayLike,
+        *,
+        joseph: bool = False,
+        deferred_rank: int = DEFERRED_RANK,
+    ) -> None:
         mean = np.asarray(robot_mean, dtype=float).reshape(-1)
         cov = np.asarray(robot_cov, dtype=float)
         r = mean.shape[0]
@@ -114,7 +135,10 @@ class EKF:
             )
         _check_finite("robot_mean", mean)
         _check_finite("robot_cov", cov)
+        if int(deferred_rank) < 1:
+            raise ConfigError(f"deferred_rank ({deferred_rank}) must be >= 1")
         self.joseph = joseph
+        self.deferred_rank = int(deferred_rank)
         self._r = r
         self._x = mean.copy()
         self._L = np.asfortranarray(0.5 * (cov + cov.T))  # lower triangle is authoritative
@@ -122,6 +146,8 @@ class EKF:
         self._index: dict[int, tuple[int, int]] = {}  # landmark id -> (first row, dimension)
         self._noise_cache: tuple[MeasurementModel, float] | None = None
         self._columns_of: dict[tuple[int, int, int], NDArray[np.intp]] = {}
+        self._U = np.zeros((r, 0), order="F")  # deferred updates: P = L - U[:, :c] U[:, :c]^T
+        self._pending = 0  # c
 
     # ----------------------------------------------------------------- state access
     @property
@@ -144,6 +170,7 @@ class EKF:
     @property
     def P(self) -> FloatArray:
         """The full symmetric covariance, shape (n, n) (a read-only view)."""
+        self._flush()
         self._mirror()
         v = self._L.view()
         v.flags.writeable = False
@@ -178,6 +205,18 @@ class EKF:
         start, k = self._slot(landmark_id)
         return self._block(start, k)
 
+    def marginal_cov(self, indices: ArrayLike) -> FloatArray:
+        """``P[np.ix_(indices, indices)]`` for a few state indices, without forming or folding ``P``
+        (O(k^2 + k c) for k indices and c deferred updates)."""
+        idx = np.asarray(indices, dtype=np.intp).reshape(-1)
+        if idx.size and (idx.min() < 0 or idx.max() >= self.n):
+            raise IndexError(f"state indices must be in [0, {self.n}), got {idx.min()}..{idx.max()}")
+        sub = self._L[np.maximum.outer(idx, idx), np.minimum.outer(idx, idx)]
+        if self._pending:
+            U_i = self._U[idx, : self._pending]
+            sub -= U_i @ U_i.T
+        return sub
+
     def robot_cross_cov(self) -> FloatArray:
         """``P[0:r, :]``, shape (r, n): what a landmark initialiser needs for cross-covariances."""
         return self._columns(0, self._r).T
@@ -204,6 +243,7 @@ class EKF:
             raise ConfigError(f"landmark cov must have shape ({k}, {k}), got {c.shape}")
         _check_finite("landmark mean", m)
         _check_finite("landmark cov", c)
+        self._flush()
         n = self.n
         new = np.zeros((n + k, n + k), order="F")
         new[:n, :n] = self._L
@@ -222,6 +262,7 @@ class EKF:
     def remove_landmark(self, landmark_id: int) -> None:
         """Delete a landmark block (marginalising it out of the Gaussian)."""
         start, k = self._slot(landmark_id)
+        self._flush()
         keep = np.r_[0:start, start + k : self.n]
         self._L = np.asfortranarray(self._L[np.ix_(keep, keep)])
         self._x = self._x[keep]
@@ -250,7 +291,10 @@ class EKF:
                 f"motion model Jacobians have shapes {F_x.shape}, {F_u.shape}; the robot block has {r} rows"
             )
         self._x[:r] = motion.predict(robot, u_arr, dt_s)
-        P_rr = self._block(0, r)
+        if self._pending:  # T (L - U U^T) T^T = T L T^T - (T U)(T U)^T, T = diag(F_x, I)
+            U_r = self._U[:r, : self._pending]
+            U_r[...] = F_x @ U_r
+        P_rr = self._block(0, r, deferred=False)
         P_rr_new = F_x @ P_rr @ F_x.T + F_u @ Q @ F_u.T
         L = self._L
         L[:r, :r] = 0.5 * (P_rr_new + P_rr_new.T)
@@ -345,14 +389,13 @@ class EKF:
             for j in range(W.shape[1]):  # both triangles, exactly symmetric (see _update_scalar_dense)
                 _in_place(blas.dger(-1.0, W[:, j], W[:, j], a=self._L, overwrite_a=1), self._L)
             return UpdateResult(True, nis, nu, S, threshold)
+        self._upper_valid = False
         if self.joseph:
+            self._flush()
             self._L = _syr2k(-1.0, K, PHt, self._L)
             self._L = _syrk(1.0, W, self._L)
-        elif model.dim == 1:
-            self._L = _syr(-1.0, W[:, 0], self._L)
         else:
-            self._L = _syrk(-1.0, W, self._L)
-        self._upper_valid = False
+            self._defer(W)
         return UpdateResult(True, nis, nu, S, threshold)
 
     def _update_scalar_dense(
@@ -374,6 +417,7 @@ class EKF:
         Joseph expansion equals this for the optimal gain of a scalar measurement).
         """
         if not self._upper_valid:
+            self._flush()
             self._mirror()
         P = self._L
         key = (r, start, k)
@@ -418,19 +462,51 @@ class EKF:
         except KeyError:
             raise KeyError(f"landmark {landmark_id} is not in the state") from None
 
-    def _block(self, start: int, k: int) -> FloatArray:
-        """Symmetric copy of the diagonal block ``P[start:start+k, start:start+k]``."""
+    def _block(self, start: int, k: int, *, deferred: bool = True) -> FloatArray:
+        """Symmetric copy of the diagonal block ``P[start:start+k, start:start+k]`` (of ``L`` alone,
+        without the deferred updates, when ``deferred`` is False)."""
         b = self._L[start : start + k, start : start + k].copy()
         _fill_upper(b)
+        if deferred and self._pending:
+            U_b = self._U[start : start + k, : self._pending]
+            b -= U_b @ U_b.T
         return b
 
     def _columns(self, c0: int, c1: int) -> FloatArray:
-        """``P[:, c0:c1]`` (n x w) assembled from the lower triangle: O(n w)."""
+        """``P[:, c0:c1]`` (n x w) assembled from the lower triangle and the deferred updates: O(n w)."""
         out = np.empty((self.n, c1 - c0))
         out[c0:] = self._L[c0:, c0:c1]
         out[:c0] = self._L[c0:c1, :c0].T
         _fill_upper(out[c0:c1])
+        if self._pending:
+            U = self._U[:, : self._pending]
+            out -= U @ U[c0:c1].T
         return out
+
+    def _defer(self, W: FloatArray) -> None:
+        """Hold ``P <- P - W W^T`` in ``U``; fold ``U`` into ``L`` first when ``W`` does not fit."""
+        m, rank = W.shape[1], self.deferred_rank
+        if self._U.shape != (self.n, rank) or m > rank:
+            self._flush()
+            if m > rank:
+                self._L = _syrk(-1.0, W, self._L)
+                return
+            self._U = np.zeros((self.n, rank), order="F")
+        if self._pending + m > rank:
+            self._flush()
+        c = self._pending
+        self._U[:, c : c + m] = W
+        self._pending = c + m
+
+    def _flush(self) -> None:
+        """Fold the deferred updates into the lower triangle: ``L <- L - U U^T``, one BLAS ``dsyrk``."""
+        c = self._pending
+        if not c:
+            return
+        U = self._U[:, :c]
+        self._L = _syr(-1.0, U[:, 0], self._L) if c == 1 else _syrk(-1.0, U, self._L)
+        self._pending = 0
+        self._upper_valid = False
 
     def _mirror(self) -> None:
         """Copy the lower triangle into the upper one, in blocks (no n x n temporary)."""
@@ -439,7 +515,7 @@ class EKF:
         L, n = self._L, self.n
         for j0 in range(0, n, _MIRROR_BLOCK):
             j1 = min(j0 + _MIRROR_BLOCK, n)
-            L[j0:j1, j0:j1] = self._block(j0, j1 - j0)
+            L[j0:j1, j0:j1] = self._block(j0, j1 - j0, deferred=False)
             L[j0:j1, j1:] = L[j1:, j0:j1].T
         self._upper_valid = True
 

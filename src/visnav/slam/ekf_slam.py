@@ -417,7 +417,7 @@ def iterated_linearisation(
     start = landmark_slot(ekf, landmark_id)
     k = ekf.landmark_mean(landmark_id).shape[0]
     idx = np.r_[0:3, start : start + k]
-    P = ekf.P[np.ix_(idx, idx)]
+    P = ekf.marginal_cov(idx)
     x0 = ekf.x[idx].copy()
     xi = x0.copy()
     R = model.noise_cov()
