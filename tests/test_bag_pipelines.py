@@ -110,6 +110,65 @@ def test_slam_on_the_recorded_room_repeats_the_direct_run(recorded, cli, tmp_pat
     assert (tmp_path / "slam.mcap").stat().st_size > 0
 
 
+def _decoded(path) -> dict[str, list]:
+    """The messages of an MCAP viewer log by topic, decoded by their embedded schemas."""
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    by_topic: dict[str, list] = {}
+    with open(path, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        for _, channel, _, msg in reader.iter_decoded_messages():
+            by_topic.setdefault(channel.topic, []).append(msg)
+    return by_topic
+
+
+def test_smoother_on_the_recorded_room_repeats_the_direct_run(recorded, cli, tmp_path, require_extra):
+    """``slam --bag --estimator smoother`` against ``slam --world living-room --estimator smoother`` with
+    the recording's seed, laps, camera rate and length; both write a viewer log (--log)."""
+    require_extra("mcap_protobuf", "bags")
+    path, _ = recorded
+    direct_out, bag_out = tmp_path / "direct", tmp_path / "bag"
+    proc = cli("slam", "--world", "living-room", "--estimator", "smoother", "--seed", "0", "--laps", "1",
+               "--camera-rate-hz", "2", "--max-time", "20", "--out", str(direct_out),
+               "--log", str(tmp_path / "direct.mcap"))
+    assert proc.returncode == 0, proc.stderr
+    proc = cli("slam", "--bag", str(path), "--estimator", "smoother", "--out", str(bag_out),
+               "--log", str(tmp_path / "bag.mcap"))
+    assert proc.returncode == 0, proc.stderr
+    direct = json.loads((direct_out / "metrics.json").read_text())
+    run = json.loads((bag_out / "metrics.json").read_text())
+    assert run["estimator"] == direct["estimator"] == "smoother"
+    # the brief's criterion is 0.01 m; the bag holds the same frames, odometry and start, so it is exact
+    # (measured 0.081792 m both, against 0.1862 m for the odometry alone)
+    assert abs(run["ate_rmse_m"] - direct["ate_rmse_m"]) < 1e-6
+    assert run["ate_rmse_m"] < 0.6 * run["ate_rmse_odometry_m"]
+    for key in ("n_landmarks_in_filter", "rejected_observations"):
+        assert run[key] == direct[key]
+    assert run["smoother"]["n_keyframes"] == direct["smoother"]["n_keyframes"] > 20
+    assert run["recognition"]["n_detections"] == direct["recognition"]["n_detections"] > 0
+    assert run["landmark_rmse_all_m"] == pytest.approx(direct["landmark_rmse_all_m"], abs=1e-6)
+    assert run["bag"]["image_topic"] == "/camera/image_raw"
+    assert json.loads((bag_out / "run.json").read_text())["config"]["estimator"] == "smoother"
+    for name in ("trajectory_est.tum", "trajectory_gt.tum", "landmarks.json", "grid.png", "report.html"):
+        assert (bag_out / name).is_file()
+    from visnav.eval.tum import read_tum
+
+    for folder, log in ((direct_out, "direct.mcap"), (bag_out, "bag.mcap")):
+        topics = _decoded(tmp_path / log)
+        est = read_tum(folder / "trajectory_est.tum")
+        poses = topics["/slam/pose"]
+        assert len(poses) == len(est) > 100
+        assert poses[-1].pose.position.x == pytest.approx(est.poses[-1, 0], abs=1e-9)
+        assert poses[-1].pose.position.y == pytest.approx(est.poses[-1, 1], abs=1e-9)
+        (scene,) = topics["/slam/landmarks"]
+        ids = sorted(int(e.id.split("-")[1]) for e in scene.entities)
+        in_folder = json.loads((folder / "landmarks.json").read_text())["landmarks"]
+        assert ids == sorted(lm["id"] for lm in in_folder) and len(ids) == run["n_landmarks_in_filter"]
+        assert len(topics["/camera/image"]) == 40 and len(topics["/camera/image/detections"]) == 40
+        assert len(topics["/ground_truth/path"]) == 1 and len(topics["/scan"]) > 100
+
+
 def test_slam_on_bag_in_process(recorded):
     """The library path (no CLI): a BagSource and an object folder."""
     path, _ = recorded

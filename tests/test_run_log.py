@@ -109,3 +109,40 @@ def test_localize_command_writes_a_viewer_log(require_extra, tmp_path):
     pose_topics = [t for t in counts if t.endswith("/pose")]
     assert pose_topics and counts[pose_topics[0]] == n_est > 1
     assert any(topic.startswith("/plots/") for topic in counts)
+
+
+def test_smoother_slam_writes_a_viewer_log(require_dataset, require_extra, tmp_path):
+    """``slam --estimator smoother --log``: every smoothed pose, the paths and the map reach the log, read
+    back by the mcap reader and decoded by the embedded schemas (MRCLAM robot 3, the first 150 s)."""
+    from visnav.cli import main
+
+    require_extra("mcap", "bags")
+    require_extra("mcap_protobuf", "bags")
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    folder = require_dataset("MRCLAM_Dataset6")
+    log, out = tmp_path / "run.mcap", tmp_path / "s"
+    with pytest.raises(SystemExit) as exc:
+        main(["slam", "--dataset", "mrclam", "--sequence", str(folder), "--robot", "3", "--max-time", "150",
+              "--estimator", "smoother", "--out", str(out), "--log", str(log)])
+    assert exc.value.code == 0
+    topics: dict[str, list] = {}
+    with open(log, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        for _, channel, _, msg in reader.iter_decoded_messages():
+            topics.setdefault(channel.topic, []).append(msg)
+    est = read_tum(out / "trajectory_est.tum")
+    poses = topics["/slam/pose"]
+    assert len(poses) == len(est) > 100 and len(topics["/tf"]) == len(est)
+    np.testing.assert_allclose([poses[-1].pose.position.x, poses[-1].pose.position.y], est.poses[-1, :2],
+                               atol=1e-9)
+    assert {"/slam/path", "/odometry/path", "/ground_truth/path"} <= set(topics)
+    assert len(topics["/slam/path"][0].poses) == len(est)
+    (scene,) = topics["/slam/landmarks"]
+    landmarks = json.loads((out / "landmarks.json").read_text())["landmarks"]
+    assert sorted(e.id for e in scene.entities) == sorted(f"landmark-{lm['id']}" for lm in landmarks)
+    assert len(landmarks) >= 4
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["estimator"] == "smoother" and metrics["n_landmarks_in_filter"] == len(landmarks)
+    assert metrics["ate_rmse_m"] < 0.6 * metrics["ate_rmse_odometry_m"]  # measured 0.20 against 0.70

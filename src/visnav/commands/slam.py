@@ -117,8 +117,6 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         }
         check_log(log, rerun)
         if bag is not None:
-            if estimator != "ekf":
-                raise ConfigError("--bag runs with --estimator ekf (the smoother is not wired to bags yet)")
             config.update({
                 "bag": bag, "objects": objects, "image_topic": image_topic, "odom_topic": odom_topic,
                 "camera_info_topic": camera_info_topic, "camera": camera, "truth_topic": truth_topic,
@@ -126,16 +124,14 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             })
             metrics, folder = _bag_slam(
                 bag, objects, image_topic, odom_topic, camera_info_topic, camera, truth_topic, scan_topic,
-                init_mode, calibrate, seed, out, overwrite, config, log, rerun,
+                init_mode, calibrate, seed, out, overwrite, config, log, rerun, estimator,
             )
             print_summary(folder, {k: metrics[k] for k in SUMMARY_KEYS if k in metrics})
             return
-        if estimator == "smoother" and (log is not None or rerun is not None):
-            raise ConfigError("--log / --rerun are not wired into --estimator smoother yet")
         if estimator == "smoother":
             metrics, folder = _smoother(
                 world, dataset, robot, sequence, laps, bearings, camera_rate_hz, max_time, seed, out,
-                overwrite, config,
+                overwrite, config, log, rerun,
             )
             print_summary(folder, {k: metrics[k] for k in SUMMARY_KEYS if k in metrics})
             return
@@ -227,16 +223,17 @@ def _smoother(
     out: Path | None,
     overwrite: bool,
     config: dict,
+    log: Path | None,
+    rerun: Path | None,
 ) -> tuple[dict, Path]:
     """``--estimator smoother``: the run folder of :mod:`visnav.pipelines.slam_smoother`."""
     from visnav.errors import ConfigError
     from visnav.eval import Report
+    from visnav.eval.mcap_log import open_log
 
     if world is not None:
         if world != "living-room":
             raise ConfigError(f"--world ({world!r}) must be: living-room")
-        if max_time is not None:
-            raise ConfigError("--max-time is not available for the living-room smoother (use --laps)")
         from visnav.pipelines.slam_smoother import run_living_room_smoother
 
         report = Report(f"visnav slam: living room, {laps} laps, smoother")
@@ -244,10 +241,11 @@ def _smoother(
             command_run(out, "slam-living-room-smoother", overwrite=overwrite, seed=seed, config=config)
             as folder,
             stages(total=4) as on_stage,
+            open_log(log, rerun) as run_log,
         ):
             metrics = run_living_room_smoother(
                 folder, report, seed=seed, laps=laps, bearings=bearings, camera_rate_hz=camera_rate_hz,
-                on_stage=on_stage,
+                max_time_s=max_time, on_stage=on_stage, log=run_log,
             )
             report.write(folder / "report.html")
     else:
@@ -260,9 +258,10 @@ def _smoother(
         with (
             command_run(out, name, overwrite=overwrite, seed=seed, config=config) as folder,
             stages(total=3) as on_stage,
+            open_log(log, rerun) as run_log,
         ):
             metrics = run_mrclam_smoother(
-                folder, report, folder_in, robot, max_time_s=max_time, on_stage=on_stage
+                folder, report, folder_in, robot, max_time_s=max_time, on_stage=on_stage, log=run_log
             )
             report.write(folder / "report.html")
     return metrics, folder
@@ -285,6 +284,7 @@ def _bag_slam(
     config: dict,
     log: Path | None,
     rerun: Path | None,
+    estimator: str = "ekf",
 ) -> tuple[dict, Path]:
     """``--bag``: SLAM on a recording (:func:`visnav.pipelines.slam.run_bag_slam`), inputs checked first."""
     from visnav.datasets.bags import BagSource, open_bag, read_camera_yaml
@@ -295,7 +295,7 @@ def _bag_slam(
     from visnav.pipelines.record import objects_folder_for
     from visnav.pipelines.slam import run_bag_slam
 
-    name = f"slam-bag-{bag.stem}-{init_mode}"
+    name = f"slam-bag-{bag.stem}-{init_mode if estimator == 'ekf' else 'smoother'}"
     check_out(out, name, overwrite)
     if camera is not None and camera_info_topic is not None:
         raise ConfigError("give --camera-info-topic or --camera, not both")
@@ -317,7 +317,8 @@ def _bag_slam(
     )
     database, names = load_object_database(objects_dir)
     source.camera()  # a missing or bad CameraInfo fails here, before the run folder exists
-    report = Report(f"visnav slam: {bag.name}, init {init_mode}")
+    what = f"init {init_mode}" if estimator == "ekf" else "smoother"
+    report = Report(f"visnav slam: {bag.name}, {what}")
     with (
         command_run(out, name, overwrite=overwrite, seed=seed, config=config) as folder,
         stages(total=5) as on_stage,
@@ -325,7 +326,7 @@ def _bag_slam(
     ):
         metrics = run_bag_slam(
             folder, report, source, database, init_mode=init_mode, seed=seed, calibration=calibrate,
-            on_stage=on_stage, log=run_log, names=names,
+            on_stage=on_stage, log=run_log, names=names, estimator=estimator,
         )
         report.write(folder / "report.html")
     return metrics, folder

@@ -21,6 +21,7 @@ estimate and the source's ground truth to evaluation:
   recognised with the user's object folder, with the bag's odometry twist; the start pose is the truth
   topic's first pose when the bag has one (evaluation then as for the living room), else the
   odometry's own. A bag recorded by ``visnav sim record`` repeats the direct living-room run exactly.
+  ``estimator="smoother"`` runs :mod:`visnav.pipelines.slam_smoother` on the same stream instead.
 
 Odometry calibration (``"calibration"`` in the source defaults, ``calibration`` option, CLI
 ``--calibrate/--no-calibrate``): the robot block becomes ``[x, y, theta, k_w]``
@@ -199,7 +200,6 @@ def recognise_frames(
     ``log``: a :class:`visnav.eval.mcap_log.RunLog` that receives each frame with its detections'
     outlines.
     """
-    from visnav.sim.camera import select_visible
     from visnav.vision.recognition import ObjectRecognizer
     from visnav.vision.undistort import Undistorter
 
@@ -229,6 +229,8 @@ def recognise_frames(
             log.image("/camera/image", frame.t_s, image, outlines=[_outline(database, d) for d in detections],
                       labels=[str(d.object_id) for d in detections])
         if frame.truth is not None:  # evaluation only: the simulator's visibility of the posters
+            from visnav.sim.camera import select_visible  # only here: a recording's robot side needs no sim
+
             n_truth += 1
             visibility: Any = frame.truth
             well_visible = select_visible(visibility, undistort.camera, 0.8, 20.0)
@@ -790,13 +792,25 @@ def slam_on_bag(
     calibration: bool | None = None,
     on_stage: StageCallback = ignore_stage,
     log: Any = None,
+    estimator: str = "ekf",
 ) -> tuple[BearingStream, SlamRun]:
     """SLAM on a recording with a camera (:class:`visnav.datasets.bags.BagSource`): the frames are
     recognised with ``database`` (the user's objects) and the bearings fed to the SLAM with the bag's
     odometry, with the settings of a camera-and-wheel-encoder robot (``LIVING_ROOM_DEFAULTS``, pixel
-    bearing sigma); the bag's truth topic, if any, is used only to evaluate."""
+    bearing sigma); the bag's truth topic, if any, is used only to evaluate.
+
+    ``estimator``: ``"ekf"`` (with ``init_mode`` and ``calibration``) or ``"smoother"`` (the living-room
+    smoother's construction, :func:`visnav.pipelines.slam_smoother.smoother_on_stream`; ``init_mode``
+    and ``calibration`` do not apply)."""
+    if estimator not in ("ekf", "smoother"):
+        raise ConfigError(f"estimator ({estimator!r}) must be 'ekf' or 'smoother'")
     on_stage("recognising the objects in the frames")
     stream = recognise_frames(source, database, seed=seed, camera_yaw_rad=source.camera_yaw_rad(), log=log)
+    if estimator == "smoother":
+        from visnav.pipelines.slam_smoother import smoother_on_stream
+
+        on_stage("bearing-only smoothing")
+        return stream, smoother_on_stream(source, stream, source_defaults=LIVING_ROOM_DEFAULTS)
     on_stage(f"bearing-only SLAM ({init_mode})")
     options: dict[str, Any] = {"bearing_sigma_rad": LIVING_ROOM_DEFAULTS["pixel_bearing_sigma_rad"]}
     if calibration is not None:
@@ -820,11 +834,14 @@ def run_bag_slam(
     on_stage: StageCallback = ignore_stage,
     log: Any = None,
     names: dict[int, str] | None = None,
+    estimator: str = "ekf",
 ) -> dict[str, Any]:
     """:func:`slam_on_bag` into ``folder`` (the run folder of the living room; without a truth topic the
-    estimate, the landmarks and the grid only), a section in ``report``; returns the metrics."""
+    estimate, the landmarks and the grid only), a section in ``report``; returns the metrics.
+    ``estimator``: ``"ekf"`` or ``"smoother"`` (as :func:`slam_on_bag`)."""
     stream, run = slam_on_bag(
-        source, database, init_mode=init_mode, seed=seed, calibration=calibration, on_stage=on_stage, log=log
+        source, database, init_mode=init_mode, seed=seed, calibration=calibration, on_stage=on_stage, log=log,
+        estimator=estimator,
     )
     scans = source.scans()
     grid = None
@@ -842,7 +859,10 @@ def run_bag_slam(
     if log:
         log_slam_run(log, run, grid=grid, scans=scans)
     on_stage("writing the run folder")
-    title = f"Bearing-only SLAM on {Path(source.path).name} (init {init_mode})"
+    title = (
+        f"Bearing-only smoothing on {Path(source.path).name}" if estimator == "smoother"
+        else f"Bearing-only SLAM on {Path(source.path).name} (init {init_mode})"
+    )
     if source.truth_topic is not None:
         write_slam_folder(folder, run, report, title=title, grid=grid)
     else:

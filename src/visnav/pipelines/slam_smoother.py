@@ -39,6 +39,7 @@ from visnav.pipelines.slam import (
     SlamRun,
     delayed_odometry,
     evaluate_slam,
+    log_slam_run,
     map_only_metrics,
     write_slam_folder,
 )
@@ -57,6 +58,7 @@ __all__ = [
     "smooth_log",
     "smoother_on_living_room",
     "smoother_on_mrclam",
+    "smoother_on_stream",
 ]
 
 START_COV = np.diag([1e-6, 1e-6, 1e-6])  # the known start pose (1 mm, 1 mrad) defines the map frame
@@ -203,33 +205,58 @@ def smoother_on_mrclam(
     return run
 
 
+def smoother_on_stream(
+    source: Any,
+    stream: Any,
+    *,
+    source_defaults: dict[str, Any],
+    smoother_options: dict[str, Any] | None = None,
+) -> SlamRun:
+    """The smoother on any source's odometry and a recognised bearing stream, from its known start pose
+    (as :func:`visnav.pipelines.slam.slam_on_stream` for the EKF); the source's ground truth and landmark
+    truth (if any) enter only the evaluation. The recognition stats go to ``metrics["recognition"]`` and
+    ``realtime_factor`` covers the whole robot side (recognition + smoothing;
+    ``realtime_factor_slam_only`` the smoothing alone)."""
+    odometry = source.odometry()
+    smoother = make_smoother(source_defaults, **(smoother_options or {}))
+    run = smooth_log(
+        smoother, odometry, stream.t_s, stream.object_id, stream.bearing_rad, source.start_pose(),
+        truth=source.ground_truth(), landmarks_true=source.landmarks_true() or {},
+    )
+    if not run.landmarks_true:  # a recording without landmark truth: no landmark errors
+        run.metrics = {k: v for k, v in run.metrics.items() if not k.startswith("landmark_rmse")}
+    run.metrics["recognition"] = stream.stats
+    duration = float(odometry.t_s[-1] - odometry.t_s[0])
+    processing = run.result.wall_time_s + float(stream.stats.get("recognition_s_total", 0.0))
+    run.metrics["realtime_factor_slam_only"] = run.metrics["realtime_factor"]
+    run.metrics["realtime_factor"] = duration / max(processing, 1e-9)
+    return run
+
+
 def smoother_on_living_room(
     *, seed: int = 0, laps: int = 3, bearings: str = "geometry", camera_rate_hz: float = 5.0,
-    smoother_options: dict[str, Any] | None = None, on_stage: StageCallback = ignore_stage,
+    max_time_s: float | None = None, smoother_options: dict[str, Any] | None = None,
+    on_stage: StageCallback = ignore_stage, log: Any = None,
 ) -> tuple[Any, SlamRun]:
     """The smoother in the simulated living room (bearings from pixels or geometry, as the EKF job);
-    returns ``(sim, run)``."""
+    returns ``(sim, run)``. ``max_time_s``: only the first seconds (odometry and frames, as the EKF job);
+    ``log``: a :class:`visnav.eval.mcap_log.RunLog` for the camera frames with their detections."""
     from visnav.pipelines.slam import geometric_bearings, pixel_bearings
     from visnav.sim import run_living_room
+    from visnav.sim.source import SimulatorSource
 
     on_stage("simulating the living room")
     sim = run_living_room(seed=seed, laps=laps)
     on_stage(f"camera bearings ({bearings})")
-    source = pixel_bearings if bearings == "pixels" else geometric_bearings
-    stream = source(sim, camera_rate_hz=camera_rate_hz, seed=seed)
+    if bearings == "pixels":
+        stream = pixel_bearings(sim, camera_rate_hz=camera_rate_hz, seed=seed, max_time_s=max_time_s, log=log)
+    else:
+        stream = geometric_bearings(sim, camera_rate_hz=camera_rate_hz, seed=seed, max_time_s=max_time_s)
     on_stage("bearing-only smoothing")
-    smoother = make_smoother(LIVING_ROOM_DEFAULTS, **(smoother_options or {}))
-    lm_true = {int(o.object_id): o.centre_xy for o in sim.world.visual_objects}
-    run = smooth_log(
-        smoother, sim.odometry, stream.t_s, stream.object_id, stream.bearing_rad, sim.ground_truth.poses[0],
-        truth=sim.ground_truth, landmarks_true=lm_true,
+    source = SimulatorSource(sim, camera_rate_hz=camera_rate_hz, seed=seed, max_time_s=max_time_s)
+    run = smoother_on_stream(
+        source, stream, source_defaults=LIVING_ROOM_DEFAULTS, smoother_options=smoother_options
     )
-    run.metrics["recognition"] = stream.stats
-    # as the EKF job: the real-time factor of the whole robot side (recognition + estimation)
-    duration = float(sim.odometry.t_s[-1] - sim.odometry.t_s[0])
-    processing = run.result.wall_time_s + float(stream.stats.get("recognition_s_total", 0.0))
-    run.metrics["realtime_factor_slam_only"] = run.metrics["realtime_factor"]
-    run.metrics["realtime_factor"] = duration / max(processing, 1e-9)
     return sim, run
 
 
@@ -241,14 +268,20 @@ def run_living_room_smoother(
     laps: int = 3,
     bearings: str = "pixels",
     camera_rate_hz: float = 5.0,
+    max_time_s: float | None = None,
     smoother_options: dict[str, Any] | None = None,
     on_stage: StageCallback = ignore_stage,
+    log: Any = None,
 ) -> dict[str, Any]:
-    """Living-room smoothing into ``folder`` (the EKF job's files, no grid), a section in ``report``."""
+    """Living-room smoothing into ``folder`` (the EKF job's files, no grid), a section in ``report``;
+    ``log``: a :class:`visnav.eval.mcap_log.RunLog` receiving the frames, the estimate, the map and the
+    scans (as the EKF job's)."""
     sim, run = smoother_on_living_room(
-        seed=seed, laps=laps, bearings=bearings, camera_rate_hz=camera_rate_hz,
-        smoother_options=smoother_options, on_stage=on_stage,
+        seed=seed, laps=laps, bearings=bearings, camera_rate_hz=camera_rate_hz, max_time_s=max_time_s,
+        smoother_options=smoother_options, on_stage=on_stage, log=log,
     )
+    if log:
+        log_slam_run(log, run, scans=sim.scans)
     on_stage("writing the run folder")
     title = f"Bearing-only smoothing in the living room ({laps} laps, {bearings})"
     write_slam_folder(folder, run, report, title=title, walls=sim.world.obstacle_segments())
@@ -264,11 +297,15 @@ def run_mrclam_smoother(
     max_time_s: float | None = None,
     smoother_options: dict[str, Any] | None = None,
     on_stage: StageCallback = ignore_stage,
+    log: Any = None,
 ) -> dict[str, Any]:
-    """MRCLAM smoothing into ``folder`` (the EKF job's files), a report section; returns the metrics."""
+    """MRCLAM smoothing into ``folder`` (the EKF job's files), a report section; returns the metrics.
+    ``log``: a :class:`visnav.eval.mcap_log.RunLog` receiving the estimate and the map."""
     run = smoother_on_mrclam(
         sequence_dir, robot, max_time_s=max_time_s, smoother_options=smoother_options, on_stage=on_stage
     )
+    if log:
+        log_slam_run(log, run)
     on_stage("writing the run folder")
     title = f"Bearing-only smoothing on MRCLAM {Path(sequence_dir).name}, robot {robot}"
     if run.metrics["sequence"]["has_ground_truth"]:
