@@ -169,6 +169,33 @@ def test_smoother_on_the_recorded_room_repeats_the_direct_run(recorded, cli, tmp
         assert len(topics["/ground_truth/path"]) == 1 and len(topics["/scan"]) > 100
 
 
+def test_smoother_on_a_bag_imports_no_simulator(recorded):
+    """The robot side of ``slam_on_bag(estimator="smoother")`` runs without ``visnav.sim`` (fresh process)."""
+    import subprocess
+    import sys
+
+    path, _ = recorded
+    code = (
+        "import sys\n"
+        "from pathlib import Path\n"
+        "from visnav.datasets.bags import BagSource\n"
+        "from visnav.datasets.objects import load_object_database\n"
+        "from visnav.pipelines.record import objects_folder_for\n"
+        "from visnav.pipelines.slam import slam_on_bag\n"
+        f"path = Path({str(path)!r})\n"
+        "src = BagSource(path, image_topic='/camera/image_raw', camera_info_topic='/camera/camera_info',\n"
+        "                truth_topic='/ground_truth/odom', landmarks_topic='/ground_truth/landmarks')\n"
+        "database, _ = load_object_database(objects_folder_for(path))\n"
+        "_, run = slam_on_bag(src, database, estimator='smoother')\n"
+        "print(run.metrics['ate_rmse_m'], [m for m in sys.modules if m.startswith('visnav.sim')])\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    ate_m, modules = proc.stdout.split(maxsplit=1)
+    assert modules.strip() == "[]"
+    assert 0.0 < float(ate_m) < 0.15  # measured 0.0818 m (the CLI round trip's figure)
+
+
 def test_slam_on_bag_in_process(recorded):
     """The library path (no CLI): a BagSource and an object folder."""
     path, _ = recorded
