@@ -376,3 +376,39 @@ def test_cli_localize_city_bad_inputs(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert msg in err and "\n" not in err
         assert not (tmp_path / "r").exists()
+
+
+def test_global_start_particles_start_on_the_streets(karlsruhe):
+    """With the street prior the particles lie across the map's streets by about
+    ``street_lateral_std_m`` and head along them (either way); uniform in the disc they do not."""
+    from visnav.geometry import wrap_angle
+    from visnav.localization.global_start import GlobalStart
+    from visnav.pipelines.city import make_rig
+
+    cam = make_rig("paper-small").camera
+    segments = np.array(
+        [[*a, *b] for st in karlsruhe.streets for a, b in zip(st.line_xy[:-1], st.line_xy[1:], strict=True)]
+    )
+    centre = segments[len(segments) // 2, :2]
+
+    def nearest(p):
+        a, e = segments[:, :2], segments[:, 2:] - segments[:, :2]
+        t = np.clip(
+            np.einsum("ij,ij->i", p[:2] - a, e) / np.maximum(np.einsum("ij,ij->i", e, e), 1e-12), 0, 1
+        )
+        d = np.hypot(*(a + t[:, None] * e - p[:2]).T)
+        k = int(np.argmin(d))
+        return d[k], np.arctan2(e[k, 1], e[k, 0])
+
+    spread = {}
+    for on_streets in (True, False):
+        pf = GlobalStart(karlsruhe, cam, n_particles=600, on_streets=on_streets)
+        pf.start(centre, 50.0, np.random.default_rng(1))
+        dist, turn = zip(*(nearest(p) for p in pf.particles), strict=True)
+        off = (
+            np.abs(wrap_angle(2 * (pf.particles[:, 2] - np.array(turn)))) / 2
+        )  # along the street, either way
+        spread[on_streets] = (np.median(dist), np.median(np.rad2deg(off)))
+        assert np.all(np.hypot(*(pf.particles[:, :2] - centre).T) <= 50.0 + 4 * pf.street_lateral_std_m)
+    assert 1.0 < spread[True][0] < 3.5 and spread[True][1] < 12.0
+    assert spread[False][0] > 2 * spread[True][0] and spread[False][1] > 25.0

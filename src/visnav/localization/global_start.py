@@ -15,6 +15,12 @@ Robotics*, 2005, Table 8.2, "MCL"):
   ``sigma_d_px + rel_sigma * d`` mixed with a uniform outlier share ``outlier`` (trees, vehicles and
   buildings the map does not hold, and the map's own errors); particles inside a building get none;
 * **resampling**: systematic, when the effective sample size falls below half the particles;
+* **street prior** (``on_streets``, default on): a robot on a city map drives on its streets, so the
+  particles start along the map's street centre lines inside the disc (offset across the street by
+  ``street_lateral_std_m``, heading along it either way within ``street_heading_std_deg``; both a
+  priori: a lane's width, a driver's heading). Chosen on the tune city (Karlsruhe, 20 starts:
+  success 0.25 against 0.10 uniform in the disc); a map without streets near the start falls back to
+  the disc;
 * **hand-over**: when the particles' position spread (largest std) is below ``handover_std_m`` and the
   heading spread below ``handover_std_deg``, :meth:`estimate` gives the mean and covariance with which the
   EKF (:class:`~visnav.localization.localizer.RoughMapLocalizer`) starts.
@@ -66,6 +72,9 @@ class GlobalStart:
     handover_std_m: float = 2.5
     handover_std_deg: float = 4.0
     max_range_m: float = 80.0
+    on_streets: bool = True
+    street_lateral_std_m: float = 3.0
+    street_heading_std_deg: float = 10.0
     particles: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
     log_w: FloatArray = field(default_factory=lambda: np.zeros(0))
 
@@ -89,8 +98,19 @@ class GlobalStart:
         heading_halfwidth_rad: float = np.pi,
     ) -> None:
         """Particles uniform in the disc of ``radius_m`` about ``centre_xy`` (outside the buildings) and
-        uniform in heading within ``heading_halfwidth_rad`` of ``heading_rad`` (any heading by default)."""
+        uniform in heading within ``heading_halfwidth_rad`` of ``heading_rad`` (any heading by default).
+
+        With ``on_streets`` (and streets in the map within the disc, any heading asked for), the robot
+        is taken to drive on the map's streets instead: positions uniform along the street centre lines
+        inside the disc, offset across the street by ``N(0, street_lateral_std_m^2)``, headings along
+        the street either way plus ``N(0, street_heading_std_deg^2)``."""
         check_positive("radius_m", radius_m)
+        if self.on_streets and heading_halfwidth_rad >= np.pi:
+            street = self._street_particles(np.asarray(centre_xy, dtype=float), radius_m, rng)
+            if street is not None:
+                self.particles = street
+                self.log_w = np.full(self.n_particles, -np.log(self.n_particles))
+                return
         n = self.n_particles
         pts = np.zeros((0, 2))
         for _ in range(20):
@@ -106,6 +126,40 @@ class GlobalStart:
         th = h0 + rng.uniform(-heading_halfwidth_rad, heading_halfwidth_rad, n)
         self.particles = np.column_stack([pts[:n], wrap_angle(th)])
         self.log_w = np.full(n, -np.log(n))
+
+    def _street_particles(
+        self, centre: FloatArray, radius_m: float, rng: np.random.Generator, spacing_m: float = 0.5
+    ) -> FloatArray | None:
+        """Poses on the streets within ``radius_m`` of ``centre`` (:meth:`start`); None without any."""
+        points, directions = [], []
+        for street in self.rough_map.streets:
+            line = np.asarray(street.line_xy, dtype=float)
+            for a, b in zip(line[:-1], line[1:], strict=True):
+                length = float(np.hypot(*(b - a)))
+                if length < 1e-9:
+                    continue
+                t = (np.arange(np.ceil(length / spacing_m)) + 0.5) * (spacing_m / length)
+                pts = a + t[:, None] * (b - a)
+                near = np.hypot(*(pts - centre).T) <= radius_m
+                if near.any():
+                    points.append(pts[near])
+                    directions.append(np.full(int(near.sum()), np.arctan2(b[1] - a[1], b[0] - a[0])))
+        if not points:
+            return None
+        pts, dirs = np.concatenate(points), np.concatenate(directions)
+        n = self.n_particles
+        out = np.zeros((0, 3))
+        for _ in range(20):
+            k = rng.integers(0, len(pts), 2 * n)
+            across = rng.normal(0.0, self.street_lateral_std_m, 2 * n)
+            heading = dirs[k] + np.pi * rng.integers(0, 2, 2 * n)
+            xy = pts[k] + across[:, None] * np.column_stack([-np.sin(dirs[k]), np.cos(dirs[k])])
+            th = heading + np.deg2rad(self.street_heading_std_deg) * rng.standard_normal(2 * n)
+            cand = np.column_stack([xy, wrap_angle(th)])
+            out = np.vstack([out, cand[~self._inside(xy)]])
+            if len(out) >= n:
+                return out[:n]
+        return None
 
     def _inside(self, pts: FloatArray) -> NDArray[np.bool_]:
         from matplotlib.path import Path as MplPath

@@ -587,64 +587,114 @@ def global_once(
     max_frames: int = 25,
     track_frames: int = 5,
     n_particles: int = 3000,
+    pf_options: dict[str, Any] | None = None,
 ) -> GlobalRun:
     """From a prior mean 50 m off (uniform in the disc) and any heading: particles until they converge,
     then the EKF for ``track_frames``. Success: final error below 3 m and 5 deg."""
     r_off, r_pf, r_img = rng.spawn(3)
+    start = global_start_frames(
+        city, rig, start_frame, r_off, r_img, radius_m=radius_m, n_frames=max_frames + track_frames
+    )
+    return replay_global_start(
+        city, rig, calib, {**start, "pf_rng_state": r_pf.bit_generator.state}, radius_m=radius_m,
+        max_frames=max_frames, track_frames=track_frames, n_particles=n_particles, pf_options=pf_options,
+    )
+
+
+def global_start_frames(
+    city: City,
+    rig: CampusRig,
+    start_frame: int,
+    r_off: np.random.Generator,
+    r_img: np.random.Generator,
+    *,
+    radius_m: float = 50.0,
+    n_frames: int = 30,
+) -> dict[str, Any]:
+    """What one global start sees: the prior's centre (``radius_m`` off the truth, uniform in the disc)
+    and, lazily (``steps``: a generator, rendered only as far as the filter asks), per frame the odometry
+    increment, the front end's output and, for the evaluation only, the true pose and distance driven."""
     gt, odo, frames = city.ground_truth, city.odometry, city.frame_steps
     n0 = int(frames[start_frame])
     r = radius_m * np.sqrt(r_off.random())
     a = r_off.uniform(-np.pi, np.pi)
     centre = gt.poses[n0, :2] + r * np.array([np.cos(a), np.sin(a)])
+
+    def steps():
+        front = city_frontend(rig)
+        last = n0
+        for n in frames[start_frame : start_frame + n_frames]:
+            n = int(n)
+            left, right = render_city_stereo(city.world, gt.poses[n], rig, r_img)
+            f = front.process(left, right, r_img)
+            yield {
+                "odometry_span": (last, n), "increment": _increment(odo, last, n), "walls": f.walls,
+                "vanishing_points": f.vanishing_points, "corners": f.corners, "truth": gt.poses[n].copy(),
+                "distance_m": float(np.hypot(*np.diff(gt.poses[n0 : n + 1, :2], axis=0).T).sum()),
+            }
+            last = n
+
+    return {"centre": centre, "steps": steps()}
+
+
+def replay_global_start(
+    city: City,
+    rig: CampusRig,
+    calib: CityCalibration,
+    start: dict[str, Any],
+    *,
+    radius_m: float = 50.0,
+    max_frames: int = 25,
+    track_frames: int = 5,
+    n_particles: int = 3000,
+    pf_options: dict[str, Any] | None = None,
+) -> GlobalRun:
+    """The particle filter and the EKF it hands over to, on the frames of :func:`global_start_frames`
+    (``start``: its dict plus ``pf_rng_state``, the particle filter's generator state), recorded or
+    live; the truth of each step enters only the result's errors."""
+    r_pf = np.random.default_rng()
+    r_pf.bit_generator.state = start["pf_rng_state"]
+    odo = city.odometry
     pf = GlobalStart(
         city.rough,
         rig.camera,
         n_particles=n_particles,
         distance_std_m_per_sqrt_m=calib.distance_std_m_per_sqrt_m,
         yaw_std_rad_per_sqrt_m=calib.yaw_std_rad_per_sqrt_m,
+        **(pf_options or {}),
     )
-    pf.start(centre, radius_m * 1.2, r_pf)
-    front = city_frontend(rig)
+    pf.start(start["centre"], radius_m * 1.2, r_pf)
     loc = None
-    last = n0
     conv_k, conv_d = -1, float("nan")
-    fr = frames[start_frame : start_frame + max_frames + track_frames]
     tracked = 0
-    for k, n in enumerate(fr):
-        n = int(n)
+    truth = None
+    for k, step in enumerate(start["steps"]):
+        truth = step["truth"]
         if loc is None:
-            inc = _increment(odo, last, n)
-            pf.predict(inc[0], inc[1], r_pf)
-        else:
-            _predict(loc, odo, last, n)
-        last = n
-        left, right = render_city_stereo(city.world, gt.poses[n], rig, r_img)
-        f = front.process(left, right, r_img)
-        if loc is None:
-            pf.update(f.walls)
+            pf.predict(*step["increment"], r_pf)
+            pf.update(step["walls"])
             est = pf.estimate()
             if est.converged or k == max_frames - 1:
                 if not est.converged:
                     break
-                conv_k = k
-                conv_d = float(np.hypot(*np.diff(gt.poses[n0 : n + 1, :2], axis=0).T).sum())
+                conv_k, conv_d = k, step["distance_m"]
                 cov = est.cov * 2.0 + np.diag([1.0, 1.0, np.deg2rad(2.0) ** 2])
                 loc = calib.localizer(city.rough, rig)
                 loc.start(est.mean, cov)
-                loc.update_frame(f.walls, f.vanishing_points, f.corners)
+                loc.update_frame(step["walls"], step["vanishing_points"], step["corners"])
         else:
-            loc.update_frame(f.walls, f.vanishing_points, f.corners)
+            _predict(loc, odo, *step["odometry_span"])
+            loc.update_frame(step["walls"], step["vanishing_points"], step["corners"])
             tracked += 1
             if tracked >= track_frames:
                 break
-    if loc is None:
-        est = pf.estimate()
-        e = est.mean - gt.poses[last]
-        return GlobalRun(
-            False, False, -1, float("nan"), float(np.hypot(*e[:2])), float(abs(np.rad2deg(wrap_angle(e[2]))))
-        )
-    e = loc.pose - gt.poses[last]
+    if truth is None:
+        raise ConfigError("a global start needs at least one frame")
+    pose = pf.estimate().mean if loc is None else loc.pose
+    e = pose - truth
     err_m, err_deg = float(np.hypot(*e[:2])), float(abs(np.rad2deg(wrap_angle(e[2]))))
+    if loc is None:
+        return GlobalRun(False, False, -1, float("nan"), err_m, err_deg)
     return GlobalRun(err_m < 3.0 and err_deg < 5.0, True, conv_k + 1, conv_d, err_m, err_deg)
 
 

@@ -1,0 +1,108 @@
+"""Global start on a real city map: record the front end's output once per start, then replay the
+particle filter (and the EKF it hands over to) on it with any :class:`GlobalStart` settings.
+
+The frames of a start (the stereo renders of the city and the front end's walls, vanishing points and
+corners) cost about 0.4 s each here; replaying the particle filter on them about half of that. Recording
+them once lets the filter's settings be compared on identical inputs (``--compare``), as
+:func:`visnav.pipelines.city.global_once` runs them (same starts, same draws).
+
+Run: ``python benchmarks/global_start_replay.py --map ../shared/datasets/osm/CITY.osm --seed 1
+--starts 10 [--jobs 2] [--compare]``; the recordings are kept under ``runs/global-start-cache/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pickle
+from pathlib import Path
+
+import numpy as np
+
+from visnav.pipelines.city import (
+    CityCalibration,
+    _city_from_task,
+    global_start_frames,
+    global_summary,
+    replay_global_start,
+)
+from visnav.pipelines.runner import run_many
+
+MAX_FRAMES, TRACK_FRAMES = 25, 5
+
+
+def record_start(task: dict) -> dict:
+    """Every frame of one global start, drawn as ``visnav.pipelines.city.global_task`` draws them."""
+    _, city, rig = _city_from_task(task)
+    rng = np.random.default_rng([task["seed"], 2, task["k"]])
+    start_frame = int(rng.integers(0, max(1, len(city.frame_steps) - 35)))
+    r_off, r_pf, r_img = rng.spawn(3)
+    start = global_start_frames(city, rig, start_frame, r_off, r_img, n_frames=MAX_FRAMES + TRACK_FRAMES)
+    return {**start, "steps": list(start["steps"]), "pf_rng_state": r_pf.bit_generator.state, "task": task}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--map", type=Path, required=True)
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--starts", type=int, default=10)
+    parser.add_argument("--first", type=int, default=0, help="index of the first start")
+    parser.add_argument("--rig", default="paper-small")
+    parser.add_argument("--particles", type=int, default=2000)
+    parser.add_argument("--jobs", type=int, default=1)
+    parser.add_argument(
+        "--pf", action="append", default=None, help="GlobalStart options as JSON (repeatable: compared)"
+    )
+    parser.add_argument("--quiet", action="store_true", help="the summary line of each setting only")
+    parser.add_argument("--cache", type=Path, default=Path("runs/global-start-cache"))
+    args = parser.parse_args()
+    args.cache.mkdir(parents=True, exist_ok=True)
+    tasks = [
+        {
+            "map": str(args.map),
+            "route": None,
+            "seed": args.seed,
+            "rig": args.rig,
+            "frame_every_m": 5.0,
+            "k": k,
+        }
+        for k in range(args.first, args.first + args.starts)
+    ]
+    paths = [args.cache / f"{args.map.stem}_s{args.seed}_{t['rig']}_k{t['k']}.pkl" for t in tasks]
+    todo = [t for t, p in zip(tasks, paths, strict=True) if not p.is_file()]
+    for rec in run_many(record_start, todo, workers=args.jobs):
+        p = args.cache / f"{args.map.stem}_s{args.seed}_{rec['task']['rig']}_k{rec['task']['k']}.pkl"
+        p.write_bytes(pickle.dumps(rec))
+    _, city, rig = _city_from_task(tasks[0])
+    calib = CityCalibration.load()
+    records = [pickle.loads(p.read_bytes()) for p in paths]
+    for text in args.pf or ["{}"]:
+        options = json.loads(text)
+        runs = []
+        for rec in records:
+            run = replay_global_start(
+                city,
+                rig,
+                calib,
+                {**rec, "steps": iter(rec["steps"])},
+                n_particles=args.particles,
+                max_frames=MAX_FRAMES,
+                track_frames=TRACK_FRAMES,
+                pf_options=options,
+            )
+            runs.append(run)
+            if not args.quiet:
+                print(f"start {rec['task']['k']}: {run}")
+        summary = global_summary(runs)
+        print(
+            f"{args.map.stem} seed {args.seed} starts {len(runs)} pf {json.dumps(options)}: "
+            f"success {summary['global_init_success_rate']:.2f} converged "
+            f"{summary['global_init_converged_rate']:.2f} frames "
+            f"{summary['global_init_frames_to_converge_median']:.1f} final error median "
+            f"{summary['global_init_final_error_m_median']:.1f} m",
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()

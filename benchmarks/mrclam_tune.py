@@ -1,0 +1,94 @@
+"""Re-choose the MRCLAM constants that were set before the tune/test split, on the tune robots only.
+
+The protocol (docs/evaluation.md, "UTIAS MRCLAM"): constants are chosen on Dataset 6 robots 1-2 and
+the test robots 3-5 are only reported. This script runs a grid on robots 1-2 over
+
+* the EKF (inverse depth): the bearing sigma, the iterated update's iterations and the online
+  turn-rate calibration switch;
+* the smoother: its bearing sigma;
+
+ranks every setting by the mean raw ATE over robots 1-2, and then runs the chosen setting and the
+current defaults on robots 3-5 for the report (the test figures do not enter the choice).
+
+Run: ``.venv/bin/python benchmarks/mrclam_tune.py [--workers 2] [--skip-smoother]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+
+import numpy as np
+
+from visnav.datasets import dataset_dir
+from visnav.pipelines.runner import run_many
+
+TUNE, TEST = (1, 2), (3, 4, 5)
+EKF_GRID = {
+    "bearing_sigma_rad": (0.02, 0.035, 0.05),
+    "iterations": (1, 2, 3, 5),
+    "calibration": (False, True),
+}
+SMOOTHER_GRID = {"bearing_sigma_rad": (0.02, 0.035, 0.05)}
+
+
+def one_run(task: dict) -> dict:
+    """ATE of one (estimator, robot, options) run (module-level: picklable)."""
+    from visnav.pipelines.slam import slam_on_mrclam
+    from visnav.pipelines.slam_smoother import smoother_on_mrclam
+
+    folder = dataset_dir("MRCLAM_Dataset6")
+    if task["estimator"] == "smoother":
+        run = smoother_on_mrclam(folder, task["robot"], smoother_options=dict(task["options"]))
+    else:
+        run = slam_on_mrclam(folder, task["robot"], slam_options=dict(task["options"]))
+    m = run.metrics
+    return {**task, "ate_m": float(m["ate_rmse_m"]), "ate_aligned_m": float(m["ate_rmse_aligned_m"])}
+
+
+def _grid(grid: dict) -> list[dict]:
+    return [dict(zip(grid, values, strict=True)) for values in itertools.product(*grid.values())]
+
+
+def _table(rows: list[dict], robots: tuple[int, ...]) -> list[tuple[float, str, dict]]:
+    by_setting: dict[str, dict[int, float]] = {}
+    options_of: dict[str, dict] = {}
+    for r in rows:
+        key = repr(sorted(r["options"].items()))
+        by_setting.setdefault(key, {})[r["robot"]] = r["ate_m"]
+        options_of[key] = r["options"]
+    out = []
+    for key, ates in by_setting.items():
+        out.append((float(np.mean([ates[k] for k in robots])), key, options_of[key]))
+        cells = " ".join(f"r{k} {ates[k]:.3f}" for k in robots)
+        print(f"  {key}: {cells} mean {out[-1][0]:.3f} worst {max(ates[k] for k in robots):.3f}", flush=True)
+    return sorted(out, key=lambda t: t[0])
+
+
+def tune_and_report(estimator: str, grid: dict, workers: int) -> None:
+    settings = _grid(grid)
+    tasks = [{"estimator": estimator, "robot": k, "options": o} for o in settings for k in TUNE]
+    print(f"{estimator}: {len(settings)} settings on the tune robots {TUNE}", flush=True)
+    ranked = _table(run_many(one_run, tasks, workers=workers), TUNE)
+    best = ranked[0][2]
+    print(f"{estimator}: chosen on robots {TUNE}: {best} (tune mean {ranked[0][0]:.3f})", flush=True)
+    report = [{"estimator": estimator, "robot": k, "options": best} for k in TEST]
+    report += [{"estimator": estimator, "robot": k, "options": {}} for k in TEST]
+    print(f"{estimator}: test robots {TEST}, chosen setting and the current defaults ({{}}):", flush=True)
+    _table(run_many(one_run, report, workers=workers), TEST)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--workers", type=int, default=0, help="local processes (0: serial)")
+    ap.add_argument("--skip-smoother", action="store_true")
+    ap.add_argument("--skip-ekf", action="store_true")
+    args = ap.parse_args()
+    if not args.skip_ekf:
+        tune_and_report("ekf", EKF_GRID, args.workers)
+    if not args.skip_smoother:
+        tune_and_report("smoother", SMOOTHER_GRID, args.workers)
+
+
+if __name__ == "__main__":
+    main()
