@@ -3,11 +3,12 @@ particle filter (and the EKF it hands over to) on it with any :class:`GlobalStar
 
 The frames of a start (the stereo renders of the city and the front end's walls, vanishing points and
 corners) cost about 0.4 s each here; replaying the particle filter on them about half of that. Recording
-them once lets the filter's settings be compared on identical inputs (``--compare``), as
+them once lets the filter's settings be compared on identical inputs (``--pf`` given several times), as
 :func:`visnav.pipelines.city.global_once` runs them (same starts, same draws).
 
 Run: ``python benchmarks/global_start_replay.py --map ../shared/datasets/osm/CITY.osm --seed 1
---starts 10 [--jobs 2] [--compare]``; the recordings are kept under ``runs/global-start-cache/``.
+--starts 20 [--jobs 2] [--quiet] [--pf '{"on_streets": false}' --pf '{}']``; the recordings are kept
+under ``runs/global-start-cache/``.
 """
 
 from __future__ import annotations
