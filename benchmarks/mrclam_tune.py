@@ -7,7 +7,8 @@ the test robots 3-5 are only reported. This script runs a grid on robots 1-2 ove
   turn-rate calibration switch;
 * the smoother: its bearing sigma;
 
-ranks every setting by the mean raw ATE over robots 1-2, and then runs the chosen setting and the
+ranks every setting by the mean raw ATE over robots 1-2 (after printing the bearings' residuals against
+the ground truth there, what a measured bearing sigma would be), and then runs the chosen setting and the
 current defaults on robots 3-5 for the report (the test figures do not enter the choice).
 
 Run: ``.venv/bin/python benchmarks/mrclam_tune.py [--workers 2] [--skip-smoother]``.
@@ -78,12 +79,31 @@ def tune_and_report(estimator: str, grid: dict, workers: int) -> None:
     _table(run_many(one_run, report, workers=workers), TEST)
 
 
+def bearing_residuals(robots: tuple[int, ...] = TUNE) -> None:
+    """The bearings' residuals against the ground truth (true pose interpolated at each bearing, surveyed
+    landmark): what a measured bearing sigma would be, before the filters' own inflation."""
+    from visnav.datasets import load_mrclam
+    from visnav.geometry import wrap_angle
+
+    for robot in robots:
+        seq = load_mrclam(dataset_dir("MRCLAM_Dataset6"), robot)
+        m, gt, lms = seq.landmark_measurements, seq.ground_truth, seq.landmarks
+        keep = (m.t_s >= gt.t_s[0]) & (m.t_s <= gt.t_s[-1]) & np.isin(m.subject, list(lms))
+        t_unique, back = np.unique(m.t_s[keep], return_inverse=True)
+        pose = gt.interpolate(t_unique).poses[back]
+        lm = np.array([lms[int(k)] for k in m.subject[keep]])
+        r = wrap_angle(m.bearing_rad[keep] - np.arctan2(*(lm - pose[:, :2])[:, ::-1].T) + pose[:, 2])
+        mad = 1.4826 * np.median(np.abs(r - np.median(r)))
+        print(f"robot {robot}: {r.size} bearings, residual std {r.std():.4f} rad, robust (MAD) {mad:.4f} rad")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, default=0, help="local processes (0: serial)")
     ap.add_argument("--skip-smoother", action="store_true")
     ap.add_argument("--skip-ekf", action="store_true")
     args = ap.parse_args()
+    bearing_residuals()
     if not args.skip_ekf:
         tune_and_report("ekf", EKF_GRID, args.workers)
     if not args.skip_smoother:
