@@ -5,7 +5,8 @@ the test robots 3-5 are only reported. This script runs a grid on robots 1-2 ove
 
 * the EKF (inverse depth): the bearing sigma, the iterated update's iterations and the online
   turn-rate calibration switch;
-* the smoother: its bearing sigma;
+* the smoother: its bearing sigma, among the settings that keep the spin-start simulator's maps
+  unrotated (the bounds of ``tests/test_slam_spin_start.py``, issue 12's start fix);
 
 ranks every setting by the mean raw ATE over robots 1-2 (after printing the bearings' residuals against
 the ground truth there, what a measured bearing sigma would be), and then runs the chosen setting and the
@@ -47,6 +48,57 @@ def one_run(task: dict) -> dict:
     return {**task, "ate_m": float(m["ate_rmse_m"]), "ate_aligned_m": float(m["ate_rmse_aligned_m"])}
 
 
+def spin_start_run(task: dict) -> dict:
+    """The smoother on one spin-start simulator run (``visnav.sim.mrclam_like``, the tune simulator of
+    issue 12's "start that cannot rotate the map"): the map's rotation [deg] and the ATE [m]."""
+    from visnav.eval import align_se2
+    from visnav.eval.metrics import ate
+    from visnav.pipelines.slam_smoother import make_smoother, mrclam_smoother_settings
+    from visnav.sim.mrclam_like import SpinStartScenario, simulate_spin_start
+
+    scenario = SpinStartScenario(stall_s=8.0) if task["scenario"] == "stall" else SpinStartScenario()
+    run = simulate_spin_start(scenario, np.random.default_rng(task["seed"]))
+    res = make_smoother(mrclam_smoother_settings(), **task["options"]).run(
+        run.odometry,
+        run.obs_t_s,
+        run.obs_ids,
+        run.obs_bearing_rad,
+        start_pose=run.truth.poses[0],
+        start_cov=np.diag([1e-6, 1e-6, 1e-6]),
+        rng=np.random.default_rng(0),
+    )
+    ids, means, _ = res.landmark_arrays()
+    rotation = float(np.degrees(align_se2(means, np.array([run.landmarks[int(i)] for i in ids]))[2]))
+    error = ate(run.truth.interpolate(res.trajectory.t_s), res.trajectory, align=False).rmse_m
+    return {**task, "rotation_deg": rotation, "ate_m": float(error)}
+
+
+def spin_start_admissible(settings: list[dict], workers: int) -> list[dict]:
+    """The smoother settings that keep the spin-start maps unrotated: |rotation| < 6 deg and ATE < 0.4 m
+    on both scenarios x seeds 0-3 (the bounds of ``tests/test_slam_spin_start.py``)."""
+    tasks = [
+        {"scenario": sc, "seed": seed, "options": o}
+        for o in settings
+        for sc in ("over-turn", "stall")
+        for seed in range(4)
+    ]
+    rows = run_many(spin_start_run, tasks, workers=workers)
+    keep = []
+    for o in settings:
+        mine = [r for r in rows if r["options"] == o]
+        rot = max(abs(r["rotation_deg"]) for r in mine)
+        err = max(r["ate_m"] for r in mine)
+        ok = rot < 6.0 and err < 0.4
+        print(
+            f"  spin start {o}: worst rotation {rot:.1f} deg, worst ATE {err:.3f} m: "
+            f"{'admissible' if ok else 'rejected'}",
+            flush=True,
+        )
+        if ok:
+            keep.append(o)
+    return keep
+
+
 def _grid(grid: dict) -> list[dict]:
     return [dict(zip(grid, values, strict=True)) for values in itertools.product(*grid.values())]
 
@@ -68,6 +120,9 @@ def _table(rows: list[dict], robots: tuple[int, ...]) -> list[tuple[float, str, 
 
 def tune_and_report(estimator: str, grid: dict, workers: int) -> None:
     settings = _grid(grid)
+    if estimator == "smoother":
+        print(f"{estimator}: the spin-start simulator (tune data of the start fix)", flush=True)
+        settings = spin_start_admissible(settings, workers)
     tasks = [{"estimator": estimator, "robot": k, "options": o} for o in settings for k in TUNE]
     print(f"{estimator}: {len(settings)} settings on the tune robots {TUNE}", flush=True)
     ranked = _table(run_many(one_run, tasks, workers=workers), TUNE)

@@ -65,11 +65,11 @@ START_COV = np.diag([1e-6, 1e-6, 1e-6])  # the known start pose (1 mm, 1 mrad) d
 
 #: The smoother's own MRCLAM settings over ``MRCLAM_DEFAULTS`` (the EKF's), chosen on the tune split (DS6
 #: robots 1-2; docs/evaluation.md): the commands take effect 0.2 s late (the lag that minimises the
-#: turn-rate error against the ground truth on both robots; the EKF keeps no delay: measured worse for
-#: it on robot 1, 1.3-3.0 m against 0.57-0.65 m); the bearing sigma is 0.02 rad (the lowest mean ATE of
-#: 0.02, 0.035, 0.05 rad on robots 1-2, ``benchmarks/mrclam_tune.py``; the bearings' residuals against
-#: the ground truth there have a std of 0.012-0.019 rad).
-MRCLAM_SMOOTHER_DEFAULTS: dict[str, Any] = {"command_delay_s": 0.2, "bearing_sigma_rad": 0.02}
+#: turn-rate error against the ground truth on both robots). The EKF keeps no delay: measured worse for
+#: it on robot 1 (1.3-3.0 m against 0.57-0.65 m). The bearing sigma stays the EKF's 0.035 rad: of 0.02,
+#: 0.035 and 0.05 rad, 0.02 rotates the spin-start simulator's map by 10.4 deg (bound 6 deg) and 0.035
+#: has the lower mean ATE on robots 1-2 of the other two (``benchmarks/mrclam_tune.py``).
+MRCLAM_SMOOTHER_DEFAULTS: dict[str, Any] = {"command_delay_s": 0.2}
 
 
 def mrclam_smoother_settings() -> dict[str, Any]:
