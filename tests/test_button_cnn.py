@@ -220,7 +220,7 @@ def test_shipped_network_on_held_out_training_photos_and_roi(require_dataset):
     c = precision_recall(
         match_detections((d := det.detect(a.load())).boxes_xyxy, a.boxes_xyxy, d.scores) for a in items
     )
-    assert c.precision >= 0.6 and c.recall >= 0.6  # the whole hold part: P 0.706, R 0.671
+    assert c.precision >= 0.6 and c.recall >= 0.6  # the whole hold part: P 0.823, R 0.839 (96 epochs)
     img = items[0].load()
     canvas = np.full((600, 700, 3), 127, np.uint8)
     canvas[50:466, 100:516] = img

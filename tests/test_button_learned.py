@@ -292,7 +292,7 @@ def test_cli_eval_buttons_on_a_yolo_folder(tmp_path):
 
     split = _yolo_folder(tmp_path)
     with pytest.raises(SystemExit) as exc:
-        main(["eval", "buttons", "--dir", str(split), "--out", str(tmp_path / "run")])
+        main(["eval", "buttons", "--dir", str(split), "--mode", "learned", "--out", str(tmp_path / "run")])
     assert exc.value.code == 0
     m = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert m["mode"] == "learned" and m["n_images"] == 3 and len(m["per_image"]) == 3

@@ -42,8 +42,9 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             str,
             typer.Option(
                 help=(
-                    "cnn: a small convolutional detector (ONNX, run by cv2.dnn) trained on the Sun Moon "
-                    "University photos (--model, default the shipped network); "
+                    "cnn (the default: the higher F1 on the tune photos): a small convolutional detector "
+                    "(ONNX, run by cv2.dnn) trained on the Sun Moon University photos (--model, default "
+                    "the shipped network); "
                     "learned: candidates scored by networks trained on the Sun Moon University photos "
                     "and rendered panels (--model, default the shipped weights); rules: shape search + "
                     "panel layout (nothing learned); plain: without the layout reasoning; verifier: + a "
@@ -51,7 +52,7 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
                     "that is --dir or not given); synthetic: that verifier fitted on rendered panels."
                 )
             ),
-        ] = "learned",
+        ] = "cnn",
         train_dir: Annotated[
             Path | None,
             typer.Option("--train-dir", help="Annotated photos to fit the verifier on (--mode verifier)."),

@@ -10,7 +10,8 @@ per-image rows with each photo's precision and recall, seconds per photo; the 95
 and recall, Wilson and bootstrap over photos, and the per-photo 10th percentiles), a few annotated photos
 and ``report.html`` into the run folder.
 
-Modes (``mode``):
+Modes (``mode``; the default ``"cnn"`` has the higher F1 on the tune photos, held-out ``train/``
+photos: 0.800 against 0.795 for ``"learned"``, docs/evaluation.md):
 
 - ``"cnn"``: :class:`~visnav.vision.button_cnn.CnnButtonDetector`, the convolutional detector run by
   ``cv2.dnn`` on the shipped ONNX network (trained on ``elevator_buttons_sunmoon/train``; Sun Moon
@@ -164,7 +165,7 @@ def evaluate_buttons(
     out_folder: str | Path | None = None,
     *,
     detector: ButtonDetector | None = None,
-    mode: str = "learned",
+    mode: str = "cnn",
     train_folder: str | Path | None = None,
     seed: int = 0,
     iou_threshold: float = 0.5,
