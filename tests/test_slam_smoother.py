@@ -109,17 +109,22 @@ def problem() -> Problem:
     return make_problem(3)
 
 
-@pytest.fixture(scope="module")
-def solved(problem):
-    sm = smoother()
-    res = sm.run(
+def _solve(sm, problem, ids=None, z=None):
+    """``sm`` run on ``problem`` from its true start (``ids`` / ``z``: replaced identities / bearings)."""
+    return sm.run(
         problem.odometry,
         problem.t,
-        problem.ids,
-        problem.z,
+        problem.ids if ids is None else ids,
+        problem.z if z is None else z,
         start_pose=problem.truth.poses[0],
         start_cov=START_COV,
     )
+
+
+@pytest.fixture(scope="module")
+def solved(problem):
+    sm = smoother()
+    res = _solve(sm, problem)
     return sm, res
 
 
@@ -307,14 +312,7 @@ def test_covariances_are_the_blocks_of_the_inverse_information(problem):
     """Schur complement + block-tridiagonal recursion == the dense inverse of J^T J at the solution (batch);
     landmark covariances carried from inverse depth to the point by the Jacobian of the point."""
     sm = smoother(window_s=None)
-    res = sm.run(
-        problem.odometry,
-        problem.t,
-        problem.ids,
-        problem.z,
-        start_pose=problem.truth.poses[0],
-        start_cov=START_COV,
-    )
+    res = _solve(sm, problem)
     g = sm.graph_
     H, n = _window_information(sm)
     cov = np.linalg.inv(H.toarray())
@@ -335,9 +333,7 @@ def consistent_runs():
     out = []
     for seed in range(4):
         p = consistent_problem(seed)
-        res = smoother(window_s=None).run(
-            p.odometry, p.t, p.ids, p.z, start_pose=p.truth.poses[0], start_cov=START_COV
-        )
+        res = _solve(smoother(window_s=None), p)
         out.append((p, res))
     return out
 
@@ -424,9 +420,7 @@ def _relabelled(problem, when):
 
 
 def _landmark_error(problem, ids, z, lid, **kw):
-    res = smoother(**kw).run(
-        problem.odometry, problem.t, ids, z, start_pose=problem.truth.poses[0], start_cov=START_COV
-    )
+    res = _solve(smoother(**kw), problem, ids, z)
     return float(np.hypot(*(res.landmarks[lid].mean_xy - problem.landmarks[lid]))), res
 
 
@@ -463,9 +457,7 @@ def test_bearings_waiting_for_agreement_do_not_outlive_the_window(problem):
     late = seen[(problem.t[seen] >= 20.0) & (problem.t[seen] < 45.0)]
     ids[late] = 99  # unseen from 20 s to 45 s (under another, never-agreeing id: gone)
     z[late] = np.random.default_rng(1).uniform(-0.6, 0.6, late.size)
-    res = smoother(window_s=10.0).run(
-        problem.odometry, problem.t, ids, z, start_pose=problem.truth.poses[0], start_cov=START_COV
-    )
+    res = _solve(smoother(window_s=10.0), problem, ids, z)
     assert res.stats.n_rejected_init > 0
     if lid in res.landmarks:
         assert np.hypot(*(res.landmarks[lid].mean_xy - problem.landmarks[lid])) < 0.3
@@ -475,9 +467,7 @@ def test_nan_bearing_is_a_counted_rejection(problem):
     z = problem.z.copy()
     z[[5, 50]] = np.nan
     sm = smoother()
-    res = sm.run(
-        problem.odometry, problem.t, problem.ids, z, start_pose=problem.truth.poses[0], start_cov=START_COV
-    )
+    res = _solve(sm, problem, z=z)
     assert res.stats.n_rejected_invalid == 2
     assert np.all(np.isfinite(res.trajectory.poses))
     assert all(np.all(np.isfinite(lm.cov)) for lm in res.landmarks.values())
@@ -522,14 +512,7 @@ def test_corrupt_input_is_a_clear_error(problem):
 
 def test_deterministic(problem, solved):
     _, res = solved
-    again = smoother().run(
-        problem.odometry,
-        problem.t,
-        problem.ids,
-        problem.z,
-        start_pose=problem.truth.poses[0],
-        start_cov=START_COV,
-    )
+    again = _solve(smoother(), problem)
     np.testing.assert_array_equal(again.trajectory.poses, res.trajectory.poses)
     for lid, lm in res.landmarks.items():
         np.testing.assert_array_equal(again.landmarks[lid].mean_xy, lm.mean_xy)

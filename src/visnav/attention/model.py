@@ -271,13 +271,7 @@ class AttentionLearner:
         if mapping not in MAPPINGS:
             raise ConfigError(f"mapping ({mapping!r}) must be one of {MAPPINGS}")
         if mapping == "joint":
-            joint = JointKernelRiskProjection(
-                self.n_components,
-                max_iter=self.joint_iter,
-                max_samples=self.max_samples,
-                independent_iter=self.max_iter,
-                random_state=self.random_state,
-            ).fit(data.features, data.actions)
+            joint = self._joint_fit(data)
             means, comps = joint.means_, joint.components_
         else:
             fits = [
@@ -292,16 +286,20 @@ class AttentionLearner:
             means, comps = [f.mean_ for f in fits], [f.components_ for f in fits]
         return self._assemble(data, means, comps, mapping)
 
-    def fit_both(self, data: TrainingData) -> tuple[AttentionModel, AttentionModel]:
-        """The independent and the joint model from the same features (the joint one starts from
-        the independent fits on its sample)."""
-        joint = JointKernelRiskProjection(
+    def _joint_fit(self, data: TrainingData) -> JointKernelRiskProjection:
+        """The mapping matrices fitted jointly on the product state (the learner's settings)."""
+        return JointKernelRiskProjection(
             self.n_components,
             max_iter=self.joint_iter,
             max_samples=self.max_samples,
             independent_iter=self.max_iter,
             random_state=self.random_state,
         ).fit(data.features, data.actions)
+
+    def fit_both(self, data: TrainingData) -> tuple[AttentionModel, AttentionModel]:
+        """The independent and the joint model from the same features (the joint one starts from
+        the independent fits on its sample)."""
+        joint = self._joint_fit(data)
         ind = joint.independent_
         independent = self._assemble(
             data, [f.mean_ for f in ind], [f.components_ for f in ind], "independent"
