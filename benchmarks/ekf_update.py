@@ -111,15 +111,15 @@ def bench(n_landmarks: int, rng: np.random.Generator) -> dict[str, float]:
     v = rng.normal(size=x.size) * 1e-6
     big = x.size > 1000
     calls = STREAM if x.size > DENSE_MAX_N else 1
-    ekf_rank1 = _make_ekf(x, P, deferred_rank=1)
 
-    def ours() -> None:
-        for _ in range(calls):
-            ekf.update(z, model, landmark_id=lm)
+    def stream(filt: EKF):
+        def run() -> None:
+            for _ in range(calls):
+                filt.update(z, model, landmark_id=lm)
 
-    def ours_rank1() -> None:
-        for _ in range(calls):
-            ekf_rank1.update(z, model, landmark_id=lm)
+        return run
+
+    ours, ours_rank1 = stream(ekf), stream(_make_ekf(x, P, deferred_rank=1))
 
     def floor() -> None:
         for _ in range(calls):
@@ -131,7 +131,7 @@ def bench(n_landmarks: int, rng: np.random.Generator) -> dict[str, float]:
 
     t_ours, t_floor = per_call(ours, floor, 4.0 if big else 0.6)
     t_rank1, t_floor1 = per_call(ours_rank1, floor, 4.0 if big else 0.6)
-    # one dense call beside one stream of ours: 64 dense updates at N = 1000 would take 16 s
+    # one dense call beside one stream of ours: a stream of dense updates at N = 1000 would take 32 s
     t_ours_b, t_dense = per_call(
         ours, lambda: _textbook_update(x, P, z, model, s, False), 3.0 if big else 0.6, calls_b=1
     )
