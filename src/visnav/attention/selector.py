@@ -202,7 +202,7 @@ class AttentionSelector:
         self._subset_starts = np.searchsorted(model.subsets[self._by_subset], np.arange(model.n_subsets))
         self._dims = np.array([s.shape[1] for s in model.states])
         self._ranking: dict[tuple[int, ...], FloatArray] = {}
-        self._priors: dict[tuple[int, int, int], FloatArray] = {}
+        self._priors: dict[int, tuple[IntArray, FloatArray]] = {}
         self._instance_sets: dict[tuple[int, ...], IntArray] = {}
         self.reset()
 
@@ -233,10 +233,6 @@ class AttentionSelector:
         d = float(self._dims[0])
         return float(n ** (-1.0 / (n_observed * d + 4)) / n ** (-1.0 / (d + 4)))
 
-    def _log_kernel(self, observed: dict[int, FloatArray], idx: IntArray) -> FloatArray:
-        """``log K_u`` of the observed substates against instances ``idx`` (joint bandwidths)."""
-        return self._raw_log_kernel(observed, idx) / self._joint_scale(len(observed)) ** 2
-
     def _tempered(self, counts: FloatArray, weight_sum: FloatArray, n_eff: FloatArray, prior: FloatArray):
         """``(n_eff P_kernel + alpha P_prior) / (n_eff + alpha)`` (module docstring), row-wise."""
         p_kernel = counts / weight_sum[..., None]
@@ -245,13 +241,13 @@ class AttentionSelector:
         )
 
     def _prior(self, idx: IntArray) -> FloatArray:
-        """The action distribution of the instances ``idx``."""
-        key = (len(idx), int(idx[0]), int(idx[-1]))
-        if key not in self._priors:
-            self._priors[key] = np.bincount(self.model.actions[idx], minlength=self.model.n_actions) / len(
-                idx
-            )
-        return self._priors[key]
+        """The action distribution of the instances ``idx``, cached per index array (the instance sets
+        are cached arrays; the identity check keeps a reused ``id`` from matching another array)."""
+        cached = self._priors.get(id(idx))
+        if cached is None or cached[0] is not idx:
+            prior = np.bincount(self.model.actions[idx], minlength=self.model.n_actions) / len(idx)
+            cached = self._priors[id(idx)] = (idx, prior)
+        return cached[1]
 
     def _posterior_raw(self, raw_idx: FloatArray, idx: IntArray, n_observed: int) -> FloatArray:
         """``P_C(a | S_o)`` from the raw log kernel of the observed substates on ``idx``."""

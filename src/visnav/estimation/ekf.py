@@ -385,7 +385,7 @@ class EKF:
         self._x += K @ nu
         theta = math.remainder(self._x[2], 2.0 * math.pi)
         self._x[2] = theta - 2.0 * math.pi if theta >= math.pi else theta
-        if not self.joseph and self._upper_valid and self.n <= DENSE_MAX_N:
+        if not self.joseph and self._upper_valid and not self._pending and self.n <= DENSE_MAX_N:
             for j in range(W.shape[1]):  # both triangles, exactly symmetric (see _update_scalar_dense)
                 _in_place(blas.dger(-1.0, W[:, j], W[:, j], a=self._L, overwrite_a=1), self._L)
             return UpdateResult(True, nis, nu, S, threshold)
@@ -416,7 +416,7 @@ class EKF:
         ``w = P H^T / sqrt(s)`` updates both triangles in place, so P stays exactly symmetric (the
         Joseph expansion equals this for the optimal gain of a scalar measurement).
         """
-        if not self._upper_valid:
+        if not self._upper_valid or self._pending:
             self._flush()
             self._mirror()
         P = self._L

@@ -43,6 +43,7 @@ from visnav.attention.model import AttentionLearner, AttentionModel
 from visnav.attention.selector import AttentionSelector, StepResult
 from visnav.errors import ConfigError
 from visnav.eval import Report
+from visnav.eval.detection import wilson_interval
 from visnav.io import save_json
 from visnav.pipelines.odometry import StageCallback, ignore_stage
 from visnav.sim.attention_episodes import ACTIONS, Episode, corridor_task, record_episodes, run_closed_loop
@@ -504,12 +505,7 @@ def _trace(poses: np.ndarray, steps: list[StepResult], choices) -> dict[str, Any
 
 # ------------------------------------------------------------------------------------------ pooling
 def _wilson(k: int, n: int) -> list[float]:
-    from scipy.stats import binomtest
-
-    if n == 0:
-        return [0.0, 1.0]
-    ci = binomtest(k, n).proportion_ci(0.95, method="wilson")
-    return [float(ci.low), float(ci.high)]
+    return list(wilson_interval(k, n))
 
 
 def _pool(units: list[dict[str, Any]], method: str) -> dict[str, Any]:

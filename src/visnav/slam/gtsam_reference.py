@@ -270,7 +270,7 @@ class GtsamBearingSlam:
                 if lm in st.refused:
                     st.n_refused += 1
                 elif lm in st.initialised:
-                    st.add(gtsam.BearingFactor2D(X(k), L(lm), gtsam.Rot2(z), st.bearing_noise), lm)
+                    st.add(self._bearing(st, k, lm, z), lm)
                     st.n_used += 1
                 else:
                     buf = st.buffers.setdefault(lm, [])

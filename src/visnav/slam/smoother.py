@@ -259,7 +259,6 @@ class _Rows:
     lm_col: IntArray  # (L,) column of each landmark slot, -1 if not a variable
     n_cols: int
     start: bool
-    prior: bool
     between: IntArray  # factor k joins nodes k and k + 1
     bearing: IntArray  # indices into the window bearing arrays
     depth: IntArray  # landmark slots whose depth prior is included
@@ -440,6 +439,8 @@ class BearingOnlySmoother:
         node_of = np.searchsorted(t_nodes, t_obs)
         self.between_ = btw
         self._t_nodes = t_nodes
+        # heading variance accumulated from node 0: between nodes a < b it is cum[b] - cum[a]
+        self._cum_heading_var = np.r_[0.0, np.cumsum(btw.cov[:, 2, 2])]
 
         g = _Graph(
             poses=np.zeros((t_nodes.size, 3)),
@@ -674,8 +675,7 @@ class BearingOnlySmoother:
         nodes = np.array([k for k, _ in buf], dtype=np.int64)
         z = np.array([b for _, b in buf])
         poses = g.poses[nodes]
-        var_th = np.cumsum(self.between_.cov[:, 2, 2])
-        drift = var_th[np.maximum(nodes - 1, 0)] - var_th[max(int(nodes[0]) - 1, 0)]
+        drift = self._cum_heading_var[nodes] - self._cum_heading_var[nodes[0]]
         sigma = np.sqrt(self.bearing_sigma_rad**2 + np.abs(drift))
         ang = poses[:, 2] + z
         mean = math.atan2(float(np.mean(np.sin(ang))), float(np.mean(np.cos(ang))))
@@ -698,7 +698,6 @@ class BearingOnlySmoother:
             lm_col=3 * n + 2 * np.arange(n_lm),
             n_cols=3 * n + 2 * n_lm,
             start=g.n_first == 0,
-            prior=g.prior is not None,
             between=np.arange(g.n_first, g.n_active - 1),
             bearing=np.arange(g.f_z.size),
             depth=np.arange(n_lm),
@@ -731,7 +730,7 @@ class BearingOnlySmoother:
             e0[2] = wrap_angle(e0[2])
             r0 = self._w_prior @ e0
             block(r0, np.tile(pose_cols[0], (3, 1)), self._w_prior)
-        if rows.prior and g.prior is not None:
+        if g.prior is not None:
             p = g.prior
             x = np.concatenate([poses[p.node - off], lms[p.lm].ravel()])
             dx = x - p.x_lin
@@ -853,7 +852,6 @@ class BearingOnlySmoother:
             lm_col=lm_col,
             n_cols=n_cols,
             start=first == 0,
-            prior=g.prior is not None,
             between=np.arange(first, stop),
             bearing=bearing,
             depth=np.zeros(0, np.int64),
