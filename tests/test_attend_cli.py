@@ -108,6 +108,7 @@ def test_train_run_and_eval(tiny, tmp_path):
         assert (tmp_path / "e" / name).is_file(), name
     unit = json.loads((tmp_path / "e" / "units" / "poster-door_seed0.json").read_text())
     assert unit["methods"]["select"]["success"] == [bool(s) for s in unit["methods"]["select"]["success"]]
+    assert all(type(s) is bool for s in unit["methods"]["select"]["success"])  # (True == 1 passes above)
     assert len(unit["methods"]["all"]["success"]) == TINY.n_runs
 
 

@@ -136,6 +136,8 @@ def test_joint_fit_lowers_the_product_state_risk(rng):
     joint = JointKernelRiskProjection(1, max_iter=30, independent_iter=30, random_state=0).fit([X1, X2], y)
     assert joint.risk_ <= joint.risk_history_[0]
     assert all(b <= a + 1e-12 for a, b in zip(joint.risk_history_, joint.risk_history_[1:], strict=False))
+    # the two above hold by the line search even without a step: the fit must also have moved
+    assert joint.n_iter_ > 0 and joint.risk_ < joint.risk_history_[0] - 1e-4
     Ws = [
         np.linalg.lstsq(f.whitening_, c, rcond=None)[0]
         for f, c in zip(joint.independent_, joint.components_, strict=True)
