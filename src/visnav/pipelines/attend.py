@@ -335,8 +335,15 @@ def _selector(model: AttentionModel, settings: AttendSettings, mode: str, **kw) 
 
 
 # ------------------------------------------------------------------------------------------ closed loop
-def _policy(trained: TrainedTask, settings: AttendSettings, name: str, random_size: float, rng):
-    """The policy object of method ``name`` (module docstring)."""
+def _random_size(name: str, select_size: float, n_extractors: int) -> float:
+    """Mean extractors per step of a random method: ``random`` the selector's, ``random-K`` K."""
+    size = select_size if name == "random" else float(name.split("-")[1])
+    return float(np.clip(size, 1.0, n_extractors))
+
+
+def _policy(trained: TrainedTask, settings: AttendSettings, name: str):
+    """The policy object of method ``name`` (module docstring); a random method's size and generator are
+    set per run by :func:`_closed_loop`."""
     m, n = trained.model, trained.model.n_extractors
     greedy_k = int(np.clip(round(trained.validation["select_mean_extractors"]), 1, len(trained.greedy_order)))
     if name == "select":
@@ -356,8 +363,7 @@ def _policy(trained: TrainedTask, settings: AttendSettings, name: str, random_si
         k = greedy_k if name == "greedy" else min(int(name.split("-")[1]), len(trained.greedy_order))
         return _selector(m, settings, "subset", subset=trained.greedy_order[:k])
     if name == "random" or name.startswith("random-"):
-        size = random_size if name == "random" else float(name.split("-")[1])
-        return _selector(m, settings, "random", random_size=float(np.clip(size, 1.0, n)), rng=rng)
+        return _selector(m, settings, "random", random_size=_random_size(name, 1.0, n))
     if name == "logreg":
         return trained.logistic
     raise ConfigError(f"unknown method {name!r}")
@@ -460,11 +466,10 @@ def _closed_loop(
         for name in names:
             log = _RunLog()
             if name not in policies:  # one policy per method and unit: its caches last over the runs
-                policies[name] = _policy(trained, settings, name, select_size, None)
+                policies[name] = _policy(trained, settings, name)
             policy = policies[name]
             if name == "random" or name.startswith("random-"):
-                size = select_size if name == "random" else float(name.split("-")[1])
-                policy.random_size = float(np.clip(size, 1.0, n))
+                policy.random_size = _random_size(name, select_size, n)
                 policy.rng = _rng(seed, task_id, 5, run)
             res = run_closed_loop(
                 variant.task, renderer, log.wrap(policy), _rng(seed, task_id, 6, run), start_pose=start

@@ -1,0 +1,90 @@
+"""The README's attention tables from two ``visnav attend eval`` run folders (tune and test seeds).
+
+Run: ``python benchmarks/attention_tables.py --tune runs/attend-tune/metrics.json --test
+runs/attend-eval/metrics.json``; prints the pooled table and the per-task table in Markdown, ``-`` where a
+method was not run on those seeds. Time / all is a method's time per step over that of ``all`` in the
+same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+POOLED = (
+    "select",
+    "select@0.45",
+    "select@0.8",
+    "select@1",
+    "all",
+    "single",
+    "greedy",
+    "random",
+    "logreg",
+    "select-joint",
+    "all-joint",
+)
+PER_TASK = (
+    "select",
+    "select@0.8",
+    "all",
+    "single",
+    "greedy",
+    "random",
+    "logreg",
+    "select-joint",
+    "all-joint",
+)
+
+
+def _cells(methods: dict, name: str, *, per_seed: bool = False, ms: bool = True) -> list[str]:
+    v = methods.get(name)
+    width = 3 + int(ms) + int(per_seed)
+    if v is None:
+        return ["-"] * width
+    lo, hi = v["success_ci95"]
+    out = [f"{v['success_rate']:.3f} [{lo:.2f}, {hi:.2f}]"]
+    if per_seed:
+        out.append(" ".join(f"{s:.2f}" for s in v["success_rate_per_seed"]))
+    out.append(f"{v['mean_extractors_per_step']:.2f}")
+    if ms:
+        out.append(f"{1e3 * v['seconds_per_step']:.2f}")
+    out.append(f"{v['seconds_per_step'] / methods['all']['seconds_per_step']:.3f}")
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tune", type=Path, required=True)
+    ap.add_argument("--test", type=Path, required=True)
+    args = ap.parse_args()
+    tune, test = (json.loads(p.read_text(encoding="utf-8")) for p in (args.tune, args.test))
+    print(
+        "| method | tune: success [95% CI] | tune: extractors / step | tune: ms / step | tune: time / all "
+        "| test: success [95% CI] | test: extractors / step | test: ms / step | test: time / all |"
+    )
+    print("| --- | --- | ---: | ---: | ---: | --- | ---: | ---: | ---: |")
+    for name in POOLED:
+        if name in tune["methods"] or name in test["methods"]:
+            print(
+                "| "
+                + " | ".join([f"`{name}`", *_cells(tune["methods"], name), *_cells(test["methods"], name)])
+                + " |"
+            )
+    print()
+    print(
+        "| task | method | tune: success [95% CI] | tune: extractors / step | tune: time / all "
+        "| test: success [95% CI] | test: success per seed | test: extractors / step | test: time / all |"
+    )
+    print("| --- | --- | --- | ---: | ---: | --- | --- | ---: | ---: |")
+    for task in sorted(test["tasks"]):
+        for name in PER_TASK:
+            a, b = tune["tasks"][task]["methods"], test["tasks"][task]["methods"]
+            if name in a or name in b:
+                cells = [*_cells(a, name, ms=False), *_cells(b, name, per_seed=True, ms=False)]
+                print("| " + " | ".join([task, f"`{name}`", *cells]) + " |")
+
+
+if __name__ == "__main__":
+    main()
