@@ -5,7 +5,8 @@ the test robots 3-5 are only reported. This script runs a grid on robots 1-2 ove
 
 * the EKF (inverse depth): the bearing sigma, the iterated update's iterations and the online
   turn-rate calibration switch;
-* the smoother: its bearing sigma, among the settings that keep the spin-start simulator's maps
+* the smoother: its bearing sigma and robust loss (Huber / Cauchy, each at 1.345 and 2.385 sigma, the
+  95 % efficiency points of the two), among the settings that keep the spin-start simulator's maps
   unrotated (the bounds of ``tests/test_slam_spin_start.py``, issue 12's start fix);
 
 ranks every setting by the mean raw ATE over robots 1-2 (after printing the bearings' residuals against
@@ -31,7 +32,11 @@ EKF_GRID = {
     "iterations": (1, 2, 3, 5),
     "calibration": (False, True),
 }
-SMOOTHER_GRID = {"bearing_sigma_rad": (0.02, 0.035, 0.05)}
+SMOOTHER_GRID = {
+    "bearing_sigma_rad": (0.02, 0.035, 0.05),
+    "loss": ("huber", "cauchy"),
+    "loss_scale": (1.345, 2.385),  # 95 % efficiency on Gaussian data: Huber 1.345, Cauchy 2.385
+}
 
 
 def one_run(task: dict) -> dict:

@@ -277,6 +277,16 @@ def test_arrow_solver_equals_a_dense_solve(solved, rng):
     np.testing.assert_allclose(x, np.linalg.solve(H.toarray(), b), rtol=1e-6, atol=1e-9)
 
 
+def test_gate_marginals_equal_the_dense_inverse(solved):
+    """The validation gate's marginals (newest pose, landmark joint) are blocks of ``H^-1``."""
+    sm, _ = solved
+    H, n = _window_information(sm)
+    pose_cov, lm_cov = ArrowSolver(H, 3 * n).newest_and_landmark_marginals()
+    inv = np.linalg.inv(H.toarray())
+    np.testing.assert_allclose(pose_cov, inv[3 * n - 3 : 3 * n, 3 * n - 3 : 3 * n], rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(lm_cov, inv[3 * n :, 3 * n :], rtol=1e-6, atol=1e-12)
+
+
 def test_robust_weights():
     r = np.array([0.0, 0.5, 1.0, 3.0, -10.0])
     w, rho = robust_weights(r, "huber", 1.345)
@@ -425,14 +435,35 @@ def _landmark_error(problem, ids, z, lid, **kw):
 
 
 def test_robust_loss_rejects_wrong_identities(problem):
-    """Wrong identities after the landmark is mapped: the Huber loss keeps it, least squares bends."""
+    """Wrong identities after the landmark is mapped, without the validation gate: the Huber loss keeps
+    it, least squares bends."""
     ids, z, wrong = _relabelled(problem, lambda t: t > 30.0)
     assert len(wrong) == 8
-    err_huber, res = _landmark_error(problem, ids, z, 14, loss="huber")
-    err_ls, _ = _landmark_error(problem, ids, z, 14, loss="linear")
+    err_huber, res = _landmark_error(problem, ids, z, 14, loss="huber", gate_probability=None)
+    err_ls, _ = _landmark_error(problem, ids, z, 14, loss="linear", gate_probability=None)
     assert res.stats.n_rejected_gate >= len(wrong)
     assert err_huber < 0.1
     assert err_ls > 1.5 * err_huber
+
+
+def test_validation_gate_refuses_wrong_identities_before_they_enter(problem):
+    """The same wrong identities with the gate (default 0.999): refused on arrival, so even plain least
+    squares keeps the landmark, and the correct bearings all enter."""
+    ids, z, wrong = _relabelled(problem, lambda t: t > 30.0)
+    sm = smoother(loss="linear")
+    res = _solve(sm, problem, ids, z)
+    n_true = int(np.count_nonzero(ids == 14)) - len(wrong)
+    assert len(wrong) - 2 <= sm.graph_.n_gated <= len(wrong) + 0.01 * n_true  # wrong ones, few true
+    err_gate = float(np.hypot(*(res.landmarks[14].mean_xy - problem.landmarks[14])))
+    err_ls, _ = _landmark_error(problem, ids, z, 14, loss="linear", gate_probability=None)
+    assert err_gate < 0.1
+    assert err_ls > 1.5 * err_gate
+
+
+def test_gate_probability_is_checked():
+    for bad in (0.0, 1.0, 1.5, "high"):
+        with pytest.raises(ConfigError, match="gate_probability"):
+            BearingOnlySmoother(gate_probability=bad)
 
 
 def test_wrong_identities_among_the_first_bearings_do_not_place_the_landmark(problem):

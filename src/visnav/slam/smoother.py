@@ -40,6 +40,17 @@ rest of the map is built rotated, and when those landmarks are seen again minute
 bearings disagree with everything else and are trimmed or down-weighted (MRCLAM, issue 12). The depth
 prior is what keeps such a landmark determined; once bearings with parallax arrive it is outweighed.
 
+Validation gate
+---------------
+A bearing to a landmark already in the graph enters only if its innovation at the last solution (the
+odometry since composed on) passes a ``chi^2_1`` test against ``sigma^2 + J_x Sigma_x J_x^T +
+J_l Sigma_l J_l^T``, the EKF's innovation gate with the marginals of the last re-solve (newest pose and
+landmarks, one banded solve). Wrong identities are refused before they pull the window: a Huber loss
+bounds their influence but keeps it, and in a window held by a linear marginal prior a few of them
+(MRCLAM's barcode misreads, up to pi off) turn the estimate. If the map itself is off (a loop closed
+after unmodelled slip: the covariance is then too small to gate by), the landmark is refused again and
+again with bearings that agree with one point; after ``gate_release_after`` of them they are admitted.
+
 Online operation: fixed lag with marginalisation
 ------------------------------------------------
 The data are processed in time order. Every ``solve_every_s`` seconds of data the new keyframes are
@@ -191,6 +202,19 @@ class ArrowSolver:
         self.S = 0.5 * (S + S.T)
         self._S_chol = cho_factor(self.S) if self.S.size else None
 
+    def newest_and_landmark_marginals(self) -> tuple[FloatArray, FloatArray]:
+        """The marginal covariance of the last pose (3 x 3) and the landmarks' joint (2L x 2L):
+        ``S^-1`` and ``A^-1_nn + W_n S^-1 W_n^T`` with ``W = A^-1 B`` (one banded solve, O(N))."""
+        m = self._m
+        e = np.zeros((m, 3))
+        e[-3:] = np.eye(3)
+        a_inv_nn = cho_solve_banded((self._chol, False), e)[-3:]
+        if self._S_chol is None:
+            return a_inv_nn, np.zeros((0, 0))
+        s_inv = cho_solve(self._S_chol, np.eye(self.S.shape[0]))
+        w = self.A_inv_B[-3:]
+        return a_inv_nn + w @ s_inv @ w.T, s_inv
+
     def solve(self, b: FloatArray) -> FloatArray:
         m = self._m
         y = cho_solve_banded((self._chol, False), b[:m])
@@ -244,6 +268,11 @@ class _Graph:
     conditionals: list[_Conditional] = field(default_factory=list)
     pending: dict[int, list[tuple[int, float]]] = field(default_factory=dict)  # new landmarks' bearings
     n_dropped: int = 0  # their bearings dropped for want of agreement
+    n_gated: int = 0  # bearings to landmarks of the graph refused by the validation gate (net of releases)
+    gated: dict[int, list[tuple[int, float]]] = field(default_factory=dict)  # refused in a row, per landmark
+    gate_node: int = -1  # the keyframe whose marginal `gate_pose_cov` is (the newest solved one)
+    gate_pose_cov: FloatArray | None = None
+    gate_lm_cov: FloatArray | None = None  # (L, 2, 2) landmark marginals after the last solve
     registered_t_s: dict[int, float] = field(default_factory=dict)
     all_pose: list[IntArray] = field(default_factory=list)  # every bearing factor ever, for the stats
     all_lm: list[IntArray] = field(default_factory=list)
@@ -302,6 +331,20 @@ class BearingOnlySmoother:
         ``init_gate_sigmas`` sigmas) before it enters the graph: a guard against a wrong identity placing
         it. No baseline is needed, so a landmark seen from one place enters after that many bearings.
     init_gate_sigmas : float, default=5.0
+    gate_probability : float or None, default=0.999
+        Validation gate on a bearing to a landmark already in the graph, as the EKF's innovation gate
+        (:class:`~visnav.slam.ekf_slam.BearingSlam`): the bearing enters only if its innovation at the
+        last solution (the odometry composed on) is within the ``chi^2_1`` quantile of this probability
+        of the innovation variance ``sigma^2 + J_x Sigma_x J_x^T + J_l Sigma_l J_l^T``, with the marginals
+        of the last re-solve (the pose's grown by the odometry since). A wrong identity (MRCLAM's
+        barcode misreads land up to pi off) is refused before it can pull the window, where the Huber
+        loss would leave it a bounded but steady pull. ``None``: no gate.
+    gate_release_after : int, default=5
+        Refused bearings of one landmark in a row after which they are admitted after all (the robust
+        loss still applies), if they agree with one point or direction as a new landmark's must
+        (``init_gate_sigmas``); the count is the EKF's ``reseed_after`` (5). A landmark seen again and
+        again where the map does not expect it means the map is off, e.g. a loop closed after unmodelled
+        slip, whose covariance is then too small to gate by; wrong identities neither persist nor agree.
     register_relative_sigma : float, default=0.5
         A landmark counts as mapped (``registered``) when the largest standard deviation of its marginal
         is at most this fraction of its distance from the place of its first sighting: its bearings, not
@@ -343,6 +386,8 @@ class BearingOnlySmoother:
         register_relative_sigma: float = 0.5,
         init_consensus: int = 3,
         init_gate_sigmas: float = 5.0,
+        gate_probability: float | None = 0.999,
+        gate_release_after: int = 5,
         floor_sigmas: tuple[float, float, float] = (1e-3, 1e-3, 1e-3),
     ) -> None:
         self.bearing_sigma_rad = bearing_sigma_rad
@@ -360,6 +405,8 @@ class BearingOnlySmoother:
         self.register_relative_sigma = register_relative_sigma
         self.init_consensus = init_consensus
         self.init_gate_sigmas = init_gate_sigmas
+        self.gate_probability = gate_probability
+        self.gate_release_after = gate_release_after
         self.floor_sigmas = floor_sigmas
         self._validate()
 
@@ -378,15 +425,19 @@ class BearingOnlySmoother:
             check_positive(name, getattr(self, name))
         if self.window_s is not None:
             check_positive("window_s", self.window_s)
+        p = self.gate_probability
+        if p is not None and not (isinstance(p, float | int) and 0.0 < p < 1.0):
+            raise ConfigError(f"gate_probability ({p!r}) must be in (0, 1) or None")
         if self.loss not in LOSSES:
             raise ConfigError(f"loss ({self.loss!r}) must be one of: {', '.join(LOSSES)}")
         for name in ("online_iterations", "max_iterations"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ConfigError(f"{name} ({value!r}) must be an integer >= 0")
-        c = self.init_consensus
-        if isinstance(c, bool) or not isinstance(c, int) or c < 1:
-            raise ConfigError(f"init_consensus ({c!r}) must be an integer >= 1")
+        for name in ("init_consensus", "gate_release_after"):
+            c = getattr(self, name)
+            if isinstance(c, bool) or not isinstance(c, int) or c < 1:
+                raise ConfigError(f"{name} ({c!r}) must be an integer >= 1")
         if len(self.floor_sigmas) != 3:
             raise ConfigError(f"floor_sigmas ({self.floor_sigmas!r}) must have 3 values")
         for value in self.floor_sigmas:
@@ -472,7 +523,7 @@ class BearingOnlySmoother:
             causal[n_recorded:n_new] = g.poses[n_recorded:n_new]  # what the robot knows before the solve
             n_obs = int(np.searchsorted(t_obs, t_chunk, side="right"))
             self._add_bearings(
-                g, node_of[obs_done:n_obs], ids[obs_done:n_obs], bearings[obs_done:n_obs], float(t_chunk)
+                g, btw, node_of[obs_done:n_obs], ids[obs_done:n_obs], bearings[obs_done:n_obs], float(t_chunk)
             )
             obs_done = n_obs
             self._optimise(g, btw, self.online_iterations, converge=True)
@@ -481,6 +532,8 @@ class BearingOnlySmoother:
             n_recorded = g.n_active
             if self.window_s is not None:
                 self._marginalise_old(g, btw)
+            if self.gate_probability is not None:
+                self._store_gate_marginals(g, btw)
             self.solve_s_.append(time.perf_counter() - ts)
             chunk_t.append(float(t_chunk))
         tf = time.perf_counter()
@@ -550,8 +603,8 @@ class BearingOnlySmoother:
         err, _, _ = inverse_depth_bearing_error(g.poses[f_pose], g.lm_centre[f_lm], g.landmarks[f_lm], f_z)
         r_final = err / self.bearing_sigma_rad
         outlier = np.abs(r_final) > 3.0
-        stats.n_rejected_gate = int(np.count_nonzero(outlier))
-        stats.n_updates = int(f_z.size - stats.n_rejected_gate)
+        stats.n_rejected_gate = int(np.count_nonzero(outlier)) + g.n_gated
+        stats.n_updates = int(f_z.size - np.count_nonzero(outlier))
         stats.n_registered = len(g.landmark_ids)
         stats.n_rejected_init = int(g.n_dropped + sum(len(b) for b in g.pending.values()))
         stats.update_us = [1e6 * s for s in self.solve_s_]
@@ -624,14 +677,32 @@ class BearingOnlySmoother:
         g.poses[a:n_new] = compose(g.poses[a - 1], delta)
         g.n_active = n_new
 
-    def _add_bearings(self, g: _Graph, nodes: IntArray, ids: IntArray, z: FloatArray, t_s: float) -> None:
+    def _add_bearings(
+        self, g: _Graph, btw: BetweenFactors, nodes: IntArray, ids: IntArray, z: FloatArray, t_s: float
+    ) -> None:
         """Bearings to landmarks of the graph become factors. A new landmark waits for ``init_consensus``
         bearings that agree (:meth:`_agree`); it then enters on the ray of the first of them at depth
         ``1 / rho_init``, in inverse depth about that keyframe's position (module notes), with those
         bearings as its first factors. Older disagreeing bearings are dropped (``n_rejected_init``)."""
         slot = {lid: j for j, lid in enumerate(g.landmark_ids)}
+        passed = self._validation_gate(g, btw, nodes, ids, z, slot)
         f_pose, f_lm, f_z = [], [], []
-        for k, lid, b in zip(nodes.tolist(), ids.tolist(), z.tolist(), strict=True):
+        for k, lid, b, ok in zip(nodes.tolist(), ids.tolist(), z.tolist(), passed.tolist(), strict=True):
+            if not ok:
+                refused = [(kb, bb) for kb, bb in g.gated.get(lid, []) if kb >= g.n_first] + [(k, b)]
+                refused = refused[-self.gate_release_after :]
+                if len(refused) < self.gate_release_after or not self._agree(g, refused):
+                    g.gated[lid] = refused
+                    g.n_gated += 1
+                    continue
+                g.n_gated -= len(refused) - 1  # released: the map is off, not the identity
+                del g.gated[lid]
+                for kb, bb in refused:
+                    f_pose.append(kb)
+                    f_lm.append(slot[lid])
+                    f_z.append(bb)
+                continue
+            g.gated.pop(lid, None)
             if lid in slot:
                 f_pose.append(k)
                 f_lm.append(slot[lid])
@@ -665,6 +736,59 @@ class BearingOnlySmoother:
         g.all_pose.append(fp)
         g.all_lm.append(fl)
         g.all_z.append(fz)
+
+    def _store_gate_marginals(self, g: _Graph, btw: BetweenFactors) -> None:
+        """The newest keyframe's and the landmarks' marginals after a re-solve, for the next gate."""
+        if not g.landmark_ids:
+            return
+        rows = self._window_rows(g)
+        J, _, _ = self._linearise(g.poses[g.n_first : g.n_active], g.landmarks, g, btw, rows)
+        assert J is not None
+        H = (J.T @ J).tocsr()
+        try:
+            arrow = ArrowSolver(H, 3 * rows.n_pose)
+        except np.linalg.LinAlgError:  # a landmark its bearings do not determine (e.g. on its centre)
+            arrow = ArrowSolver(H + sp.diags(1e-9 * np.maximum(H.diagonal(), 1e-9)), 3 * rows.n_pose)
+        pose_cov, s_inv = arrow.newest_and_landmark_marginals()
+        n_lm = len(g.landmark_ids)
+        g.gate_node = g.n_active - 1
+        g.gate_pose_cov = pose_cov
+        g.gate_lm_cov = np.array([s_inv[2 * j : 2 * j + 2, 2 * j : 2 * j + 2] for j in range(n_lm)])
+
+    def _validation_gate(
+        self, g: _Graph, btw: BetweenFactors, nodes: IntArray, ids: IntArray, z: FloatArray, slot: dict
+    ) -> NDArray[np.bool_]:
+        """Which bearings pass the validation gate (``gate_probability``): every one to a landmark not yet
+        in the graph, or before the first marginals; the others by their innovation's NIS."""
+        passed = np.ones(nodes.size, dtype=bool)
+        if self.gate_probability is None or g.gate_pose_cov is None or g.gate_lm_cov is None:
+            return passed
+        n_cov = g.gate_lm_cov.shape[0]  # landmarks that entered since have no marginal yet: not gated
+        known = np.array([slot.get(lid, n_cov) < n_cov for lid in ids.tolist()], dtype=bool)
+        if not np.any(known):
+            return passed
+        from scipy.stats import chi2
+
+        lm = np.array([slot[lid] for lid in ids[known].tolist()], dtype=np.int64)
+        k = nodes[known]
+        err, j_x, j_l = inverse_depth_bearing_error(g.poses[k], g.lm_centre[lm], g.landmarks[lm], z[known])
+        # the pose marginal grown by the odometry between the solved keyframe and each bearing's
+        a = g.gate_node
+        heading = g.poses[a : g.n_active - 1, 2]
+        c, s_ = np.cos(heading), np.sin(heading)
+        R = np.zeros((heading.size, 3, 3))
+        R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -s_, s_, c, 1.0
+        grown = np.cumsum(np.einsum("nij,njk,nlk->nil", R, btw.cov[a : g.n_active - 1], R), axis=0)
+        grown = np.concatenate([np.zeros((1, 3, 3)), grown])
+        step = np.clip(k - a, 0, grown.shape[0] - 1)
+        cov_x = g.gate_pose_cov[None] + grown[step]
+        var = (
+            self.bearing_sigma_rad**2
+            + np.einsum("mi,mij,mj->m", j_x, cov_x, j_x)
+            + np.einsum("mi,mij,mj->m", j_l, g.gate_lm_cov[lm], j_l)
+        )
+        passed[known] = err * err / var <= chi2.ppf(self.gate_probability, df=1)
+        return passed
 
     def _agree(self, g: _Graph, buf: list[tuple[int, float]]) -> bool:
         """Whether buffered bearings can come from one point: within ``init_gate_sigmas`` of either the
