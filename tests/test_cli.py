@@ -121,6 +121,7 @@ def test_version_and_help():
 
 def _start_long_run(tmp_path: Path, **env: str) -> tuple[subprocess.Popen[str], Path]:
     import os
+    import signal
     import time
 
     out = tmp_path / "run"
@@ -128,6 +129,8 @@ def _start_long_run(tmp_path: Path, **env: str) -> tuple[subprocess.Popen[str], 
         [sys.executable, "-m", "visnav", "slam", "--world", "living-room", "--bearings", "geometry",
          "--laps", "20", "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, **env},
+        # a suite started in the background (`cmd &`) inherits SIGINT ignored, and so would the CLI
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.monotonic() + 120
     while not (out / "run.json").exists():
