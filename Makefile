@@ -47,7 +47,7 @@ bench: $(STAMP)
 evaluate: $(STAMP)
 	$(BIN)/python benchmarks/mrclam_tune.py --workers 2
 	$(BIN)/python benchmarks/slam_smoother_mrclam.py --estimators smoother,ekf-inverse-depth,gtsam --workers 2
-	$(BIN)/python benchmarks/slam_smoother_cost.py --skip-room --robots 1,2,3,4,5
+	$(BIN)/python benchmarks/slam_smoother_cost.py --skip-room --robots 1,2,3,4,5 --dataset1
 	$(BIN)/python benchmarks/slam_consistency.py --runs 50 --workers 2
 	for s in 0 100 101 102; do $(BIN)/python benchmarks/slam_realtime.py --seed $$s || exit 1; done
 	for f in intel aces freiburg-079; do $(BIN)/visnav grid --carmen $${VISNAV_DATA:-../shared/datasets}/carmen_logs/$$f-corrected.log.gz --out runs/grid-$$f --overwrite || exit 1; done
