@@ -25,17 +25,7 @@ POOLED = (
     "select-joint",
     "all-joint",
 )
-PER_TASK = (
-    "select",
-    "select@0.8",
-    "all",
-    "single",
-    "greedy",
-    "random",
-    "logreg",
-    "select-joint",
-    "all-joint",
-)
+PER_TASK = tuple(m for m in POOLED if m not in ("select@0.45", "select@1"))  # one threshold sweep point
 
 
 def _cells(methods: dict, name: str, *, per_seed: bool = False, ms: bool = True) -> list[str]:

@@ -28,7 +28,7 @@ Robotics*, 2005, Table 8.2, "MCL"):
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -112,15 +112,15 @@ class GlobalStart:
                 self.log_w = np.full(self.n_particles, -np.log(self.n_particles))
                 return
         n = self.n_particles
-        pts = np.zeros((0, 2))
-        for _ in range(20):
-            r = radius_m * np.sqrt(rng.random(2 * n))
-            a = rng.uniform(-np.pi, np.pi, 2 * n)
-            cand = np.asarray(centre_xy, dtype=float) + np.column_stack([r * np.cos(a), r * np.sin(a)])
-            pts = np.vstack([pts, cand[~self._inside(cand)]])
-            if len(pts) >= n:
-                break
-        if len(pts) < n:
+        centre = np.asarray(centre_xy, dtype=float)
+
+        def in_disc(m: int) -> FloatArray:
+            r = radius_m * np.sqrt(rng.random(m))
+            a = rng.uniform(-np.pi, np.pi, m)
+            return centre + np.column_stack([r * np.cos(a), r * np.sin(a)])
+
+        pts = self._outside_buildings(in_disc)
+        if pts is None:
             raise ConfigError("the start region lies inside buildings: no free space for particles")
         h0 = 0.0 if heading_rad is None else heading_rad
         th = h0 + rng.uniform(-heading_halfwidth_rad, heading_halfwidth_rad, n)
@@ -147,18 +147,30 @@ class GlobalStart:
         if not points:
             return None
         pts, dirs = np.concatenate(points), np.concatenate(directions)
-        n = self.n_particles
-        out = np.zeros((0, 3))
-        for _ in range(20):
-            k = rng.integers(0, len(pts), 2 * n)
-            across = rng.normal(0.0, self.street_lateral_std_m, 2 * n)
-            heading = dirs[k] + np.pi * rng.integers(0, 2, 2 * n)
+
+        def on_street(m: int) -> FloatArray:
+            k = rng.integers(0, len(pts), m)
+            across = rng.normal(0.0, self.street_lateral_std_m, m)
+            heading = dirs[k] + np.pi * rng.integers(0, 2, m)
             xy = pts[k] + across[:, None] * np.column_stack([-np.sin(dirs[k]), np.cos(dirs[k])])
-            th = heading + np.deg2rad(self.street_heading_std_deg) * rng.standard_normal(2 * n)
-            cand = np.column_stack([xy, wrap_angle(th)])
-            out = np.vstack([out, cand[~self._inside(xy)]])
-            if len(out) >= n:
-                return out[:n]
+            th = heading + np.deg2rad(self.street_heading_std_deg) * rng.standard_normal(m)
+            return np.column_stack([xy, wrap_angle(th)])
+
+        return self._outside_buildings(on_street)
+
+    def _outside_buildings(self, draw: Callable[[int], FloatArray], tries: int = 20) -> FloatArray | None:
+        """``n_particles`` rows of ``draw(m)`` (positions in the first two columns) that lie outside the
+        buildings, drawn ``2 n`` at a time; None if ``tries`` draws do not give enough."""
+        n = self.n_particles
+        kept: list[FloatArray] = []
+        total = 0
+        for _ in range(tries):
+            cand = draw(2 * n)
+            free = cand[~self._inside(cand[:, :2])]
+            kept.append(free)
+            total += len(free)
+            if total >= n:
+                return np.concatenate(kept)[:n]
         return None
 
     def _inside(self, pts: FloatArray) -> NDArray[np.bool_]:

@@ -586,18 +586,18 @@ def global_once(
     radius_m: float = 50.0,
     max_frames: int = 25,
     track_frames: int = 5,
-    n_particles: int = 3000,
-    pf_options: dict[str, Any] | None = None,
+    **filter_options: Any,
 ) -> GlobalRun:
     """From a prior mean 50 m off (uniform in the disc) and any heading: particles until they converge,
-    then the EKF for ``track_frames``. Success: final error below 3 m and 5 deg."""
+    then the EKF for ``track_frames``. Success: final error below 3 m and 5 deg. ``filter_options``
+    (``n_particles``, ``pf_options``) go to :func:`replay_global_start`."""
     r_off, r_pf, r_img = rng.spawn(3)
     start = global_start_frames(
         city, rig, start_frame, r_off, r_img, radius_m=radius_m, n_frames=max_frames + track_frames
     )
     return replay_global_start(
         city, rig, calib, {**start, "pf_rng_state": r_pf.bit_generator.state}, radius_m=radius_m,
-        max_frames=max_frames, track_frames=track_frames, n_particles=n_particles, pf_options=pf_options,
+        max_frames=max_frames, track_frames=track_frames, **filter_options,
     )
 
 

@@ -224,6 +224,23 @@ class ArrowSolver:
         return np.concatenate([y - self.A_inv_B @ x_l, x_l])
 
 
+def _arrow_for_covariance(H: sp.spmatrix, n_pose_vars: int) -> ArrowSolver:
+    """:class:`ArrowSolver` of an information matrix, nudged by ``1e-9`` of its diagonal when a landmark
+    its bearings do not determine (e.g. one on its centre) leaves it singular."""
+    try:
+        return ArrowSolver(H, n_pose_vars)
+    except np.linalg.LinAlgError:
+        return ArrowSolver(H + sp.diags(1e-9 * np.maximum(H.diagonal(), 1e-9)), n_pose_vars)
+
+
+def _to_world(heading_rad: FloatArray, covs: FloatArray) -> FloatArray:
+    """Pose covariances ``(n, 3, 3)`` in the robot frame at ``heading_rad`` (n,) to the world frame."""
+    c, s = np.cos(heading_rad), np.sin(heading_rad)
+    R = np.zeros((heading_rad.size, 3, 3))
+    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -s, s, c, 1.0
+    return np.einsum("nij,njk,nlk->nil", R, covs, R)
+
+
 @dataclass
 class _MarginalPrior:
     """A dense Gaussian factor ``|J (x_s - x_lin) + r0|^2 / 2`` on ``s = [pose node, landmarks lm]``."""
@@ -492,6 +509,10 @@ class BearingOnlySmoother:
         self._t_nodes = t_nodes
         # heading variance accumulated from node 0: between nodes a < b it is cum[b] - cum[a]
         self._cum_heading_var = np.r_[0.0, np.cumsum(btw.cov[:, 2, 2])]
+        if self.gate_probability is not None:
+            from scipy.stats import chi2
+
+            self._gate_nis = float(chi2.ppf(self.gate_probability, df=1))
 
         g = _Graph(
             poses=np.zeros((t_nodes.size, 3)),
@@ -653,10 +674,7 @@ class BearingOnlySmoother:
         seg = np.minimum(k, btw.cov.shape[0] - 1)
         span = np.diff(t_nodes)[seg]
         frac = np.where(k < t_nodes.size - 1, (t - t_nodes[k]) / span, 0.0)
-        c, s = np.cos(node_poses[k, 2]), np.sin(node_poses[k, 2])
-        R = np.zeros((t.size, 3, 3))
-        R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -s, s, c, 1.0
-        covs = covs + frac[:, None, None] * np.einsum("nij,njk,nlk->nil", R, btw.cov[seg], R)
+        covs = covs + frac[:, None, None] * _to_world(node_poses[k, 2], btw.cov[seg])
         return traj, covs
 
     def get_params(self) -> dict[str, Any]:
@@ -744,11 +762,7 @@ class BearingOnlySmoother:
         rows = self._window_rows(g)
         J, _, _ = self._linearise(g.poses[g.n_first : g.n_active], g.landmarks, g, btw, rows)
         assert J is not None
-        H = (J.T @ J).tocsr()
-        try:
-            arrow = ArrowSolver(H, 3 * rows.n_pose)
-        except np.linalg.LinAlgError:  # a landmark its bearings do not determine (e.g. on its centre)
-            arrow = ArrowSolver(H + sp.diags(1e-9 * np.maximum(H.diagonal(), 1e-9)), 3 * rows.n_pose)
+        arrow = _arrow_for_covariance((J.T @ J).tocsr(), 3 * rows.n_pose)
         pose_cov, s_inv = arrow.newest_and_landmark_marginals()
         n_lm = len(g.landmark_ids)
         g.gate_node = g.n_active - 1
@@ -767,18 +781,12 @@ class BearingOnlySmoother:
         known = np.array([slot.get(lid, n_cov) < n_cov for lid in ids.tolist()], dtype=bool)
         if not np.any(known):
             return passed
-        from scipy.stats import chi2
-
         lm = np.array([slot[lid] for lid in ids[known].tolist()], dtype=np.int64)
         k = nodes[known]
         err, j_x, j_l = inverse_depth_bearing_error(g.poses[k], g.lm_centre[lm], g.landmarks[lm], z[known])
         # the pose marginal grown by the odometry between the solved keyframe and each bearing's
         a = g.gate_node
-        heading = g.poses[a : g.n_active - 1, 2]
-        c, s_ = np.cos(heading), np.sin(heading)
-        R = np.zeros((heading.size, 3, 3))
-        R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -s_, s_, c, 1.0
-        grown = np.cumsum(np.einsum("nij,njk,nlk->nil", R, btw.cov[a : g.n_active - 1], R), axis=0)
+        grown = np.cumsum(_to_world(g.poses[a : g.n_active - 1, 2], btw.cov[a : g.n_active - 1]), axis=0)
         grown = np.concatenate([np.zeros((1, 3, 3)), grown])
         step = np.clip(k - a, 0, grown.shape[0] - 1)
         cov_x = g.gate_pose_cov[None] + grown[step]
@@ -787,7 +795,7 @@ class BearingOnlySmoother:
             + np.einsum("mi,mij,mj->m", j_x, cov_x, j_x)
             + np.einsum("mi,mij,mj->m", j_l, g.gate_lm_cov[lm], j_l)
         )
-        passed[known] = err * err / var <= chi2.ppf(self.gate_probability, df=1)
+        passed[known] = err * err / var <= self._gate_nis
         return passed
 
     def _agree(self, g: _Graph, buf: list[tuple[int, float]]) -> bool:
@@ -1036,10 +1044,7 @@ class BearingOnlySmoother:
         joint = np.zeros((3 + 2 * n_lm, 3 + 2 * n_lm))  # [first window pose, landmarks]
         joint[:3, :3] = pose_cov[0]
         if n_lm:
-            try:
-                arrow = ArrowSolver(H, npv)
-            except np.linalg.LinAlgError:  # a landmark its bearings do not determine (e.g. on its centre)
-                arrow = ArrowSolver(H + sp.diags(1e-9 * np.maximum(H.diagonal(), 1e-9)), npv)
+            arrow = _arrow_for_covariance(H, npv)
             lam, V = np.linalg.eigh(arrow.S)
             lam = np.maximum(lam, 1e-12 * max(float(lam[-1]), 1e-300))
             S_inv = (V / lam) @ V.T
