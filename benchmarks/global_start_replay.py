@@ -29,7 +29,8 @@ from visnav.pipelines.city import (
 )
 from visnav.pipelines.runner import run_many
 
-MAX_FRAMES, TRACK_FRAMES = 25, 5
+MAX_FRAMES, TRACK_FRAMES = 50, 5
+CACHE_NAMED_FRAMES = 25  # recordings of this many frames carry no frame count in their name
 
 
 def record_start(task: dict) -> dict:
@@ -38,7 +39,8 @@ def record_start(task: dict) -> dict:
     rng = np.random.default_rng([task["seed"], 2, task["k"]])
     start_frame = int(rng.integers(0, max(1, len(city.frame_steps) - 35)))
     r_off, r_pf, r_img = rng.spawn(3)
-    start = global_start_frames(city, rig, start_frame, r_off, r_img, n_frames=MAX_FRAMES + TRACK_FRAMES)
+    n_frames = task.get("max_frames", MAX_FRAMES) + TRACK_FRAMES
+    start = global_start_frames(city, rig, start_frame, r_off, r_img, n_frames=n_frames)
     return {**start, "steps": list(start["steps"]), "pf_rng_state": r_pf.bit_generator.state, "task": task}
 
 
@@ -54,6 +56,9 @@ def main() -> None:
     parser.add_argument(
         "--pf", action="append", default=None, help="GlobalStart options as JSON (repeatable: compared)"
     )
+    parser.add_argument(
+        "--max-frames", type=int, default=MAX_FRAMES, help="frames the particles may take to converge"
+    )
     parser.add_argument("--quiet", action="store_true", help="the summary line of each setting only")
     parser.add_argument("--cache", type=Path, default=Path("runs/global-start-cache"))
     args = parser.parse_args()
@@ -65,15 +70,19 @@ def main() -> None:
             "seed": args.seed,
             "rig": args.rig,
             "frame_every_m": 5.0,
+            "max_frames": args.max_frames,
             "k": k,
         }
         for k in range(args.first, args.first + args.starts)
     ]
-    paths = [args.cache / f"{args.map.stem}_s{args.seed}_{t['rig']}_k{t['k']}.pkl" for t in tasks]
+    def cache_path(task: dict) -> Path:
+        frames = "" if task["max_frames"] == CACHE_NAMED_FRAMES else f"_f{task['max_frames']}"
+        return args.cache / f"{args.map.stem}_s{args.seed}_{task['rig']}{frames}_k{task['k']}.pkl"
+
+    paths = [cache_path(t) for t in tasks]
     todo = [t for t, p in zip(tasks, paths, strict=True) if not p.is_file()]
     for rec in run_many(record_start, todo, workers=args.jobs):
-        p = args.cache / f"{args.map.stem}_s{args.seed}_{rec['task']['rig']}_k{rec['task']['k']}.pkl"
-        p.write_bytes(pickle.dumps(rec))
+        cache_path(rec["task"]).write_bytes(pickle.dumps(rec))
     _, city, rig = _city_from_task(tasks[0])
     calib = CityCalibration.load()
     records = [pickle.loads(p.read_bytes()) for p in paths]
@@ -87,7 +96,7 @@ def main() -> None:
                 calib,
                 {**rec, "steps": iter(rec["steps"])},
                 n_particles=args.particles,
-                max_frames=MAX_FRAMES,
+                max_frames=args.max_frames,
                 track_frames=TRACK_FRAMES,
                 pf_options=options,
             )

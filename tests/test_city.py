@@ -238,6 +238,12 @@ def test_global_start_weights_the_true_pose_highest(karlsruhe):
         SimpleNamespace(alpha=float(di), beta=0.0, u_min=float(ui) - 0.5, u_max=float(ui) + 0.5)
         for ui, di in zip(u[ok], d[ok], strict=True)
     ]
+    ll, n_columns = pf.log_likelihood(walls)
+    assert n_columns == ok.sum()
+    pf.likelihood_power = 1.0
+    ll_full, _ = pf.log_likelihood(walls)
+    finite = np.isfinite(ll_full)
+    np.testing.assert_allclose(ll[finite], 0.1 * ll_full[finite])  # the default tempering
     pf.update(walls)
     w = pf.log_w
     assert w[0] >= w[1] and w[0] >= w[2] and w[0] >= np.quantile(w, 0.99)

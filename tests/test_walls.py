@@ -121,6 +121,29 @@ def test_ground_cut_and_floor_prior():
     assert WallExtractor(CAM, floor_height_m=0.5, min_region_px=50).regions(dm2)[1] == 1
 
 
+def test_foot_test_drops_a_floating_region_and_keeps_a_grounded_wall():
+    """A grounded wall (rows from 0.5 m up to 6.5 m) and a floating crown (3-6 m) at the same depth, side by
+    side: the foot test drops only the crown; without it both are walls."""
+    h, w = 480, 640
+    z = 10.0
+    d = CAM.fb / z
+    disp = np.zeros((h, w), np.float32)
+
+    def row(height_m: float) -> int:  # image row of a point height_m above the ground at depth z
+        return int(round(CAM.cy_px + (1.5 - height_m) * CAM.focal_px / z))
+
+    disp[row(6.5) : row(0.5), 40:280] = d  # the wall reaches below the 1 m ground cut
+    disp[row(6.0) : row(3.0), 360:600] = d + 0.004 * (np.arange(360, 600) - CAM.cx_px)
+    dm = DisparityMap(disp, disp > 0)
+    kwargs = {"camera_height_m": 1.5, "min_height_m": 1.0, "floor_height_m": 2.5}
+    both = WallExtractor(CAM, **kwargs).extract(dm)
+    grounded = WallExtractor(CAM, max_bottom_height_m=2.0, **kwargs).extract(dm)
+    assert len(both) == 2
+    assert len(grounded) == 1 and grounded[0].u_max < 0  # the left (grounded) one
+    with pytest.raises(ConfigError, match="camera_height_m"):
+        WallExtractor(CAM, max_bottom_height_m=2.0)
+
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [

@@ -13,7 +13,12 @@ Robotics*, 2005, Table 8.2, "MCL"):
   along every column's ray (one vectorised ray cast for all particles and columns against the map's
   walls within reach). The log-likelihood per column is a Gaussian in disparity of std
   ``sigma_d_px + rel_sigma * d`` mixed with a uniform outlier share ``outlier`` (trees, vehicles and
-  buildings the map does not hold, and the map's own errors); particles inside a building get none;
+  buildings the map does not hold, and the map's own errors); particles inside a building get none.
+  The frame's log-likelihood is multiplied by ``likelihood_power`` (tempering, our choice): the columns
+  of one wall share a single ``(alpha, beta)`` line and the map's errors are common to a building, so
+  they are far from independent, and counting every column in full lets one frame's chance fit of a
+  wrong street outweigh the truth before the route has told them apart (0.1, chosen on the tune city:
+  Karlsruhe, 20 starts, success 0.25 at 1, 0.35 at 0.1, both with a 2.5 m hand-over);
 * **resampling**: systematic, when the effective sample size falls below half the particles;
 * **street prior** (``on_streets``, default on): a robot on a city map drives on its streets, so the
   particles start along the map's street centre lines inside the disc (offset across the street by
@@ -23,7 +28,8 @@ Robotics*, 2005, Table 8.2, "MCL"):
   the disc;
 * **hand-over**: when the particles' position spread (largest std) is below ``handover_std_m`` and the
   heading spread below ``handover_std_deg``, :meth:`estimate` gives the mean and covariance with which the
-  EKF (:class:`~visnav.localization.localizer.RoughMapLocalizer`) starts.
+  EKF (:class:`~visnav.localization.localizer.RoughMapLocalizer`) starts (1.5 m, chosen on Karlsruhe:
+  success 0.45 against 0.35 at 2.5 m; :func:`visnav.pipelines.city.global_once` allows 50 frames).
 """
 
 from __future__ import annotations
@@ -69,9 +75,10 @@ class GlobalStart:
     distance_std_m_per_sqrt_m: float = 0.05
     yaw_std_rad_per_sqrt_m: float = 0.02
     noise_inflation: float = 2.0
-    handover_std_m: float = 2.5
+    handover_std_m: float = 1.5
     handover_std_deg: float = 4.0
     max_range_m: float = 80.0
+    likelihood_power: float = 0.1
     on_streets: bool = True
     street_lateral_std_m: float = 3.0
     street_heading_std_deg: float = 10.0
@@ -81,7 +88,7 @@ class GlobalStart:
     def __post_init__(self) -> None:
         if self.n_particles < 10:
             raise ConfigError(f"n_particles ({self.n_particles}) must be >= 10")
-        for name in ("sigma_d_px", "handover_std_m", "handover_std_deg", "max_range_m"):
+        for name in ("sigma_d_px", "handover_std_m", "handover_std_deg", "max_range_m", "likelihood_power"):
             check_positive(name, getattr(self, name))
         if not 0.0 < self.outlier < 1.0:
             raise ConfigError(f"outlier ({self.outlier}) must be in (0, 1)")
@@ -251,28 +258,36 @@ class GlobalStart:
             out[s0 : s0 + step] = np.where(np.isfinite(z) & (z <= self.max_range_m), cam.fb / z, 0.0)
         return out
 
-    def update(self, walls: Sequence[Any]) -> int:
-        """Weight the particles by the frame's walls; resample when needed. Returns the columns used."""
+    def log_likelihood(self, walls: Sequence[Any]) -> tuple[FloatArray, int]:
+        """The tempered log-likelihood of the frame's walls for every particle (``-inf`` inside a
+        building; module docstring) and the number of columns it rests on."""
         u, d_obs = self.observed_columns(walls)
         if u.size == 0:
-            return 0
+            return np.zeros(len(self.particles)), 0
         d_pred = self.predicted_disparity(u)
         sig = self.sigma_d_px + self.rel_sigma * d_obs[None, :]
         r = (d_pred - d_obs[None, :]) / sig
         gauss = np.exp(-0.5 * r * r) / (np.sqrt(2 * np.pi) * sig)
         d_span = max(float(d_obs.max()) * 2.0, 10.0)
         lik = (1 - self.outlier) * gauss + self.outlier / d_span
-        ll = np.log(lik).sum(axis=1)
+        ll = self.likelihood_power * np.log(lik).sum(axis=1)
         ll[self._inside(self.particles[:, :2])] = -np.inf
+        return ll, int(u.size)
+
+    def update(self, walls: Sequence[Any]) -> int:
+        """Weight the particles by the frame's walls; resample when needed. Returns the columns used."""
+        ll, n_columns = self.log_likelihood(walls)
+        if n_columns == 0:
+            return 0
         self.log_w = self.log_w + ll
         m = np.max(self.log_w)
         if not np.isfinite(m):
             self.log_w = np.full(len(self.particles), -np.log(len(self.particles)))
-            return int(u.size)
+            return n_columns
         self.log_w -= m + np.log(np.exp(self.log_w - m).sum())
         if self.n_effective() < 0.5 * len(self.particles):
             self._resample()
-        return int(u.size)
+        return n_columns
 
     def n_effective(self) -> float:
         w = np.exp(self.log_w)

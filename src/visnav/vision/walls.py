@@ -16,14 +16,19 @@ Steps (:meth:`WallExtractor.extract`)
 2. regions: connected components after cutting pixels at disparity jumps ``> jump_px``; small
    regions dropped; with ``floor_height_m`` (the one-floor prior) a region must span at least that
    height in metres;
-3. per region, one robust disparity per column (median over its rows);
+3. per region, one robust disparity per column (median over its rows), and the height above the ground
+   of the region's lowest pixel in that column;
 4. sequential RANSAC over columns (2-column line hypotheses, inlier band ``inlier_px``), the longest
    contiguous run of inlier columns kept, then a least-squares refit with covariance
    ``cov = s^2 (A^T A)^{-1} k`` where ``s^2`` is the residual variance (at least ``sigma_floor_px^2``)
    and ``k = max(column_correlation_px / column_step, (1 + rho) / (1 - rho))`` accounts for
    neighbouring columns sharing matching windows (``rho``: lag-1 autocorrelation of the residuals),
    plus ``disparity_bias_px^2`` on ``alpha`` (an error common to the wall); columns are finally
-   given to the nearest of the region's lines (so a building corner splits cleanly).
+   given to the nearest of the region's lines (so a building corner splits cleanly);
+5. with ``max_bottom_height_m`` (and ``camera_height_m``), a wall whose columns' lowest pixels lie, in
+   the median, higher above the ground than that is dropped: a building stands on the ground, while a
+   tree crown or an awning, whose regions are just as planar in disparity, floats above it (our
+   addition, not the paper's; parked cars hide a wall's foot in some columns only, so the median).
 
 Measured on the campus renderer (``visnav.sim.campus``, 640x480, b = 0.5 m, 17 frames of the
 route, BM block 11): 44 walls, mean NEES of ``(alpha, beta)`` against the true walls 2.43 (2 ideal),
@@ -161,6 +166,9 @@ class WallExtractor:
     disparity_bias_px : float, default=0.1
         Standard deviation of an error common to the whole wall (sub-pixel locking of block matching,
         rectification); added to the variance of ``alpha``.
+    max_bottom_height_m : float or None, default=None
+        Step 5: drop walls whose median column foot is higher above the ground [m] (needs
+        ``camera_height_m``; None: no test).
     pitch_rad, roll_rad : float, default=0
         Tilt of the head (:class:`~visnav.vision.stereo.CameraTilt`): the height cut is made in the level
         frame and each column sample is brought to the level camera before the line fit (``extract``'s
@@ -187,6 +195,7 @@ class WallExtractor:
         sigma_floor_px: float = 0.05,
         column_correlation_px: float = 9.0,
         disparity_bias_px: float = 0.1,
+        max_bottom_height_m: float | None = None,
         pitch_rad: float = 0.0,
         roll_rad: float = 0.0,
     ) -> None:
@@ -207,6 +216,7 @@ class WallExtractor:
         self.sigma_floor_px = sigma_floor_px
         self.column_correlation_px = column_correlation_px
         self.disparity_bias_px = disparity_bias_px
+        self.max_bottom_height_m = max_bottom_height_m
         self.pitch_rad = pitch_rad
         self.roll_rad = roll_rad
         self._check()
@@ -224,6 +234,10 @@ class WallExtractor:
             check_positive("camera_height_m", self.camera_height_m)
         if self.floor_height_m is not None:
             check_positive("floor_height_m", self.floor_height_m)
+        if self.max_bottom_height_m is not None:
+            check_positive("max_bottom_height_m", self.max_bottom_height_m)
+            if self.camera_height_m is None:
+                raise ConfigError("max_bottom_height_m needs camera_height_m (the height of the ground)")
         for name in ("min_region_px", "min_rows_per_column", "column_step", "ransac_iters", "max_walls"):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"{name} ({getattr(self, name)}) must be >= 1")
@@ -307,18 +321,27 @@ class WallExtractor:
             cols, dcol, top, bottom = self._column_samples(
                 disparity.disparity[sl], labels[sl] == region, sl[0].start, sl[1].start
             )
+            foot = self._foot_height(cols, bottom, dcol, tilt)
             if not tilt.is_level and cols.size:
                 u_l, _, d_l = tilt.to_level(self.camera, cols, 0.5 * (top + bottom), dcol)
                 order = np.argsort(u_l)
                 cols, dcol = np.rint(u_l[order]).astype(np.int64), d_l[order]
-                top, bottom = top[order], bottom[order]
+                top, bottom, foot = top[order], bottom[order], foot[order]
                 cols, first = np.unique(cols, return_index=True)
-                dcol, top, bottom = dcol[first], top[first], bottom[first]
-            walls.extend(self._ransac_walls(region, cols, dcol, top, bottom, rng))
+                dcol, top, bottom, foot = dcol[first], top[first], bottom[first], foot[first]
+            walls.extend(self._ransac_walls(region, cols, dcol, top, bottom, rng, foot))
             if len(walls) >= self.max_walls:
                 break
         walls.sort(key=lambda w: w.u_min)
         return walls[: self.max_walls]
+
+    def _foot_height(
+        self, cols: NDArray[np.int64], bottom: NDArray[np.int64], dcol: FloatArray, tilt: CameraTilt
+    ) -> FloatArray:
+        """Height above the ground [m] of each column's lowest region pixel (zeros without the test)."""
+        if self.max_bottom_height_m is None or self.camera_height_m is None:
+            return np.zeros(cols.size)
+        return self.camera_height_m + tilt.height_above_camera_m(self.camera, cols, bottom, dcol)
 
     def _column_samples(
         self, d: NDArray[np.float32], inside: NDArray[np.bool_], row0: int, col0: int
@@ -354,6 +377,7 @@ class WallExtractor:
         top: NDArray[np.int64],
         bottom: NDArray[np.int64],
         rng: np.random.Generator,
+        foot: FloatArray,
     ) -> list[WallObservation]:
         u_all = cols.astype(np.float64) - self.camera.cx_px
         remaining = np.ones(cols.size, dtype=bool)
@@ -368,7 +392,9 @@ class WallExtractor:
             lines.append((float(alpha), float(beta)))
             remaining[sel] = False
         return [
-            w for k in range(len(lines)) if (w := self._refit(k, lines, region, u_all, dcol, top, bottom))
+            w
+            for k in range(len(lines))
+            if (w := self._refit(k, lines, region, u_all, dcol, top, bottom, foot)) is not None
         ]
 
     def _refit(
@@ -380,13 +406,17 @@ class WallExtractor:
         d: FloatArray,
         top: NDArray[np.int64],
         bottom: NDArray[np.int64],
+        foot: FloatArray,
     ) -> WallObservation | None:
-        """Final fit of line ``k`` on the columns closer to it than to the region's other lines."""
+        """Final fit of line ``k`` on the columns closer to it than to the region's other lines; None
+        when too few columns remain or (step 5) its foot floats above the ground."""
         ab = np.asarray(lines)
         res = np.abs(d[None, :] - (ab[:, :1] + ab[:, 1:] * u[None, :]))
         mine = (np.argmin(res, axis=0) == k) & (res[k] <= self.inlier_px)
         sel = _longest_run(np.flatnonzero(mine), u, self.max_gap_px)
         if sel.size < self.min_columns or np.ptp(u[sel]) == 0:
+            return None
+        if self.max_bottom_height_m is not None and np.median(foot[sel]) > self.max_bottom_height_m:
             return None
         fit = fit_disparity_line(u[sel], d[sel], sigma_floor_px=self.sigma_floor_px)
         cov = fit.cov * self._inflation(fit.residuals)
