@@ -30,7 +30,6 @@ from visnav.pipelines.city import (
 from visnav.pipelines.runner import run_many
 
 MAX_FRAMES, TRACK_FRAMES = 50, 5
-CACHE_NAMED_FRAMES = 25  # recordings of this many frames carry no frame count in their name
 
 
 def record_start(task: dict) -> dict:
@@ -39,7 +38,7 @@ def record_start(task: dict) -> dict:
     rng = np.random.default_rng([task["seed"], 2, task["k"]])
     start_frame = int(rng.integers(0, max(1, len(city.frame_steps) - 35)))
     r_off, r_pf, r_img = rng.spawn(3)
-    n_frames = task.get("max_frames", MAX_FRAMES) + TRACK_FRAMES
+    n_frames = task["max_frames"] + TRACK_FRAMES
     start = global_start_frames(city, rig, start_frame, r_off, r_img, n_frames=n_frames)
     return {**start, "steps": list(start["steps"]), "pf_rng_state": r_pf.bit_generator.state, "task": task}
 
@@ -76,8 +75,8 @@ def main() -> None:
         for k in range(args.first, args.first + args.starts)
     ]
     def cache_path(task: dict) -> Path:
-        frames = "" if task["max_frames"] == CACHE_NAMED_FRAMES else f"_f{task['max_frames']}"
-        return args.cache / f"{args.map.stem}_s{args.seed}_{task['rig']}{frames}_k{task['k']}.pkl"
+        name = f"{args.map.stem}_s{args.seed}_{task['rig']}_f{task['max_frames']}_k{task['k']}.pkl"
+        return args.cache / name
 
     paths = [cache_path(t) for t in tasks]
     todo = [t for t, p in zip(tasks, paths, strict=True) if not p.is_file()]

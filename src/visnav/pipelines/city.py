@@ -75,12 +75,6 @@ def make_rig(name: str) -> CampusRig:
     raise ConfigError(f"--rig ({name!r}) must be one of: {', '.join(RIGS)}")
 
 
-#: The walls' foot test (``WallExtractor.max_bottom_height_m``) in the city: off. Tried at 2.0 m on the
-#: tune city (Karlsruhe seed 1; it drops 73% of the tree-crown walls and 13% of the building walls):
-#: route ATE 2.31 m against 2.13 m without it, global-start success 0.25 both (docs/evaluation.md).
-CITY_MAX_WALL_FOOT_M: float | None = None
-
-
 def city_frontend(rig: CampusRig, *, pitch_rad: float = 0.0, roll_rad: float = 0.0) -> StereoFrontEnd:
     """The front end with its pixel sizes scaled to the image width (640 px is the reference): disparity
     range down to 4 m, SAD window 11 (7 below 480 px), shortest wall and skyline segment 4% of the width."""
@@ -103,7 +97,6 @@ def city_frontend(rig: CampusRig, *, pitch_rad: float = 0.0, roll_rad: float = 0
         min_disparity_px=2.0 * scale,
         jump_px=1.0,
         min_columns=max(12, round(25 * scale)),
-        max_bottom_height_m=CITY_MAX_WALL_FOOT_M,
         pitch_rad=pitch_rad,
         roll_rad=roll_rad,
     )
