@@ -22,7 +22,9 @@ import numpy as np
 
 from visnav.pipelines.city import (
     CityCalibration,
+    GlobalRun,
     _city_from_task,
+    global_start_frame,
     global_start_frames,
     global_summary,
     replay_global_start,
@@ -36,11 +38,37 @@ def record_start(task: dict) -> dict:
     """Every frame of one global start, drawn as ``visnav.pipelines.city.global_task`` draws them."""
     _, city, rig = _city_from_task(task)
     rng = np.random.default_rng([task["seed"], 2, task["k"]])
-    start_frame = int(rng.integers(0, max(1, len(city.frame_steps) - 35)))
+    start_frame = global_start_frame(rng, len(city.frame_steps), task["max_frames"], TRACK_FRAMES)
     r_off, r_pf, r_img = rng.spawn(3)
     n_frames = task["max_frames"] + TRACK_FRAMES
     start = global_start_frames(city, rig, start_frame, r_off, r_img, n_frames=n_frames)
     return {**start, "steps": list(start["steps"]), "pf_rng_state": r_pf.bit_generator.state, "task": task}
+
+
+_CITIES: dict[str, tuple] = {}
+
+
+def replay_task(task: dict) -> tuple[int, GlobalRun]:
+    """Replay one recorded start (``task["record"]``, a cache path) with the task's filter options."""
+    rec = pickle.loads(Path(task["record"]).read_bytes())
+    key = json.dumps(rec["task"] | {"k": None}, sort_keys=True)
+    if key not in _CITIES:
+        _, city, rig = _city_from_task(rec["task"])
+        _CITIES.clear()
+        _CITIES[key] = (city, rig, CityCalibration.load())
+    city, rig, calib = _CITIES[key]
+    run = replay_global_start(
+        city,
+        rig,
+        calib,
+        {**rec, "steps": iter(rec["steps"])},
+        n_particles=task["particles"],
+        max_frames=task["max_frames"],
+        track_frames=TRACK_FRAMES,
+        pf_options=task["pf"],
+        ekf_options=task["ekf"],
+    )
+    return rec["task"]["k"], run
 
 
 def main() -> None:
@@ -55,6 +83,7 @@ def main() -> None:
     parser.add_argument(
         "--pf", action="append", default=None, help="GlobalStart options as JSON (repeatable: compared)"
     )
+    parser.add_argument("--ekf", default="{}", help="options of the EKF handed over to, as JSON")
     parser.add_argument(
         "--max-frames", type=int, default=MAX_FRAMES, help="frames the particles may take to converge"
     )
@@ -82,29 +111,21 @@ def main() -> None:
     todo = [t for t, p in zip(tasks, paths, strict=True) if not p.is_file()]
     for rec in run_many(record_start, todo, workers=args.jobs):
         cache_path(rec["task"]).write_bytes(pickle.dumps(rec))
-    _, city, rig = _city_from_task(tasks[0])
-    calib = CityCalibration.load()
-    records = [pickle.loads(p.read_bytes()) for p in paths]
     for text in args.pf or ["{}"]:
         options = json.loads(text)
+        jobs = [
+            {"record": str(p), "pf": options, "ekf": json.loads(args.ekf), "particles": args.particles,
+             "max_frames": args.max_frames}
+            for p in paths
+        ]
         runs = []
-        for rec in records:
-            run = replay_global_start(
-                city,
-                rig,
-                calib,
-                {**rec, "steps": iter(rec["steps"])},
-                n_particles=args.particles,
-                max_frames=args.max_frames,
-                track_frames=TRACK_FRAMES,
-                pf_options=options,
-            )
+        for k, run in run_many(replay_task, jobs, workers=args.jobs):
             runs.append(run)
             if not args.quiet:
-                print(f"start {rec['task']['k']}: {run}")
+                print(f"start {k}: {run}")
         summary = global_summary(runs)
         print(
-            f"{args.map.stem} seed {args.seed} starts {len(runs)} pf {json.dumps(options)}: "
+            f"{args.map.stem} seed {args.seed} starts {len(runs)} pf {json.dumps(options)} ekf {args.ekf}: "
             f"success {summary['global_init_success_rate']:.2f} converged "
             f"{summary['global_init_converged_rate']:.2f} frames "
             f"{summary['global_init_frames_to_converge_median']:.1f} final error median "

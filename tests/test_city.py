@@ -418,3 +418,79 @@ def test_global_start_particles_start_on_the_streets(karlsruhe):
         assert np.all(np.hypot(*(pf.particles[:, :2] - centre).T) <= 50.0 + 4 * pf.street_lateral_std_m)
     assert 1.0 < spread[True][0] < 3.5 and spread[True][1] < 12.0
     assert spread[False][0] > 2 * spread[True][0] and spread[False][1] > 25.0
+
+
+def test_driving_line_keeps_its_lane_off_the_map_centre_line(karlsruhe):
+    """The simulated robot drives to the right of the map's street centre line (lane offset plus a smooth
+    street error), never within 1.5 m of a map building; the exact model drives the centre line."""
+    from visnav.localization.global_start import StreetDistance
+    from visnav.sim.city import MapErrorModel, _Footprints, driving_line, street_route
+
+    on_map = street_route(karlsruhe, np.random.default_rng(3), length_m=800.0)
+    err = MapErrorModel(lane_offset_m=1.5, sigma_street_m=1.0)
+    line = driving_line(karlsruhe, on_map, err, np.random.default_rng(4))
+    step = line - on_map
+    seg = np.diff(on_map, axis=0)
+    side = np.sign(seg[:, 0] * step[1:, 1] - seg[:, 1] * step[1:, 0])  # cross > 0: left of travel
+    assert np.mean(side < 0) > 0.8  # mostly right of the direction of travel
+    offset = np.hypot(*step.T)
+    assert 0.7 < np.median(offset) < 2.5 and offset.max() < 6.0
+    foot = _Footprints([b.polygon_xy for b in karlsruhe.buildings])
+    assert not foot.near(line, 1.4).any()
+    assert np.median(np.abs(np.diff(offset))) < 0.5  # smooth along the street, not a per-vertex jitter
+    exact = driving_line(karlsruhe, on_map, MapErrorModel.exact(), np.random.default_rng(4))
+    np.testing.assert_array_equal(exact, on_map)
+    d = StreetDistance(karlsruhe.streets)(line)
+    assert np.median(d) > 0.5
+
+
+def test_street_distance_matches_the_exact_segment_distance(karlsruhe):
+    from visnav.localization.global_start import StreetDistance
+
+    segs = np.concatenate([np.column_stack([s.line_xy[:-1], s.line_xy[1:]]) for s in karlsruhe.streets])
+    rng = np.random.default_rng(0)
+    lo, hi = segs[:, :2].min(axis=0), segs[:, :2].max(axis=0)
+    pts = lo + rng.random((300, 2)) * (hi - lo)
+    a, e = segs[:, :2], segs[:, 2:] - segs[:, :2]
+    t = np.clip(np.einsum("pmk,mk->pm", pts[:, None] - a[None], e) / (e * e).sum(axis=1), 0, 1)
+    exact = np.hypot(*(a[None] + t[..., None] * e[None] - pts[:, None]).transpose(2, 0, 1)).min(axis=1)
+    field = StreetDistance(karlsruhe.streets, spacing_m=0.5)
+    assert np.all(field(pts) >= exact - 1e-9) and np.all(field(pts) <= exact + 0.25 + 1e-9)
+
+
+def test_global_start_street_and_sky_evidence(karlsruhe):
+    """Off the streets a particle loses weight (down to the off-street floor); a particle that would see
+    a map building where the image shows sky loses weight against one that sees open sky there."""
+    from visnav.localization.global_start import GlobalStart
+    from visnav.pipelines.city import make_rig
+
+    rig = make_rig("paper-small")
+    cam = rig.camera
+    pf = GlobalStart(
+        karlsruhe, cam, n_particles=50, street_off_share=0.05, camera_height_m=rig.camera_height_m,
+        sky_miss_share=0.05,
+    )
+    pf.start((0.0, 0.0), 60.0, np.random.default_rng(1))
+    on = pf.particles[0].copy()
+    normal = np.array([1.0, 0.0])
+    pf.particles = np.array([on, [*on[:2] + 30.0 * normal, on[2]]])
+    far = pf._street_distance(pf.particles[:, :2])
+    ll_street = pf.street_log_likelihood()
+    if far[1] < 12.0:
+        pytest.skip("the shifted particle is still near a street")
+    assert ll_street[0] > ll_street[1] and ll_street[1] >= np.log(0.05) - 1e-9
+    # sky down to the horizon in every column: only a pose facing no map building within range keeps weight
+    grid = [(x, y, th) for x in (-40.0, 0.0, 40.0) for y in (-40.0, 0.0, 40.0) for th in (0, 1.6, 3.1, 4.7)]
+    poses = np.array(grid)
+    pf.particles = poses
+    sky_rows = np.full(cam.width_px, cam.cy_px - 1.0)
+    u, _ = pf.sky_columns(sky_rows)
+    _, elev = pf._cast(u)
+    through = (elev > (1.0 + pf.sky_margin_px) / cam.focal_px).sum(axis=1)
+    ll, n = pf.log_likelihood([], sky_rows)
+    assert n == pf.n_columns
+    free = np.isfinite(ll)
+    assert through[free].max() > through[free].min()  # some poses see buildings, some fewer
+    order = np.argsort(through[free])
+    assert np.all(np.diff(ll[free][order]) <= 1e-9)  # more seen-through columns, lower likelihood
+    assert pf.sky_columns(np.full(cam.width_px, -1.0))[0].size == 0  # no sky, no evidence

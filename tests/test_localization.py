@@ -246,3 +246,22 @@ def test_route_benchmark_honours_no_vanishing_points():
     without = mod.route_task({**task, "route_vps": False})
     assert with_vp[3]["vanishing_point"].size > 0
     assert without[3]["vanishing_point"].size == 0 and without[3]["wall"].size > 0
+
+
+def test_corners_wait_for_a_tight_prior():
+    """With ``corner_max_position_std_m`` the corners of a frame are left out (and counted) while the
+    position std is above it, and fused once it is below."""
+    from visnav.vision.skyline import CornerObservation
+
+    rough = load_example_map()
+    true = np.array([-2.0, -14.0, np.deg2rad(140.0)])
+    corner = CornerObservation(u_px=320.0, d_px=10.0, cov=np.diag([1.0, 0.1]), v_top=100.0, side=1)
+    wide = RoughMapLocalizer(rough, CAM, corner_max_position_std_m=1.0)
+    wide.start(true, np.diag([4.0, 1.0, 0.01]))
+    assert wide.position_std_m() == pytest.approx(2.0)
+    _, _, up = wide.update_frame([], [], [corner])
+    assert wide.dropped["corner"] == 1 and up.n_observed == 0
+    tight = RoughMapLocalizer(rough, CAM, corner_max_position_std_m=1.0)
+    tight.start(true, np.diag([0.25, 0.25, 0.01]))
+    _, _, up = tight.update_frame([], [], [corner])
+    assert up.n_observed == 1  # offered to the association (matched or dropped there)

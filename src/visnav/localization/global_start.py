@@ -19,6 +19,23 @@ Robotics*, 2005, Table 8.2, "MCL"):
   they are far from independent, and counting every column in full lets one frame's chance fit of a
   wrong street outweigh the truth before the route has told them apart (0.1, chosen on the tune city:
   Karlsruhe, 20 starts, success 0.25 at 1, 0.35 at 0.1, both with a 2.5 m hand-over);
+* **free space** (``sky_miss_share``, with ``camera_height_m``): the walls say only where something is
+  seen; the sky says where nothing is. In up to ``n_columns`` columns the first non-sky row
+  (:class:`~visnav.vision.skyline.SkylineResult` ``skyline_v``) bounds how high anything stands along the
+  ray; a particle whose map has a wall there whose top (counted at most ``sky_wall_height_m`` = 3 m, one
+  storey, since map heights are rough) stands ``sky_margin_px`` or more above that row has "seen through"
+  a building. Per column the likelihood is ``sky_miss_share`` for a see-through (a demolished or
+  mis-mapped building, a mis-detected sky) and ``1 - sky_miss_share`` otherwise, tempered with the walls.
+  Without it, in a sparse campus where half the wall columns are trees and unmapped buildings (Singapore:
+  50% of the columns seen from the true pose have no map wall within 80 m, against 19% in Karlsruhe),
+  a random street pose out-scored the truth in 43% of the frames;
+* **streets** (``street_off_share``): a robot on a city map drives on its streets, so every frame
+  multiplies a particle's weight by ``(1 - e) exp(-r^2 / 2 s^2) + e``, ``r`` its distance to the nearest
+  street centre line (:class:`StreetDistance`), ``s`` = ``street_lateral_std_m``, ``e`` =
+  ``street_off_share``, the chance of being off the mapped streets (car parks, private roads). Hypotheses
+  that drive through parks and across blocks die out; the truth, in its lane a metre or two off the
+  centre line, keeps most of its weight. Both terms: 0.05 a priori, kept after Karlsruhe (50 starts,
+  success 0.60 with both against 0.54 streets alone and 0.56 sky alone);
 * **resampling**: systematic, when the effective sample size falls below half the particles;
 * **street prior** (``on_streets``, default on): a robot on a city map drives on its streets, so the
   particles start along the map's street centre lines inside the disc (offset across the street by
@@ -82,6 +99,11 @@ class GlobalStart:
     on_streets: bool = True
     street_lateral_std_m: float = 3.0
     street_heading_std_deg: float = 10.0
+    street_off_share: float | None = 0.05
+    camera_height_m: float | None = None
+    sky_miss_share: float | None = 0.05
+    sky_wall_height_m: float = 3.0
+    sky_margin_px: float = 2.0
     particles: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
     log_w: FloatArray = field(default_factory=lambda: np.zeros(0))
 
@@ -94,6 +116,15 @@ class GlobalStart:
             raise ConfigError(f"outlier ({self.outlier}) must be in (0, 1)")
         self._segs = self.rough_map.segments()
         self._polys = [b.polygon_xy for b in self.rough_map.buildings]
+        self._seg_heights = np.array([w.height_m for w in self.rough_map.walls], dtype=float)
+        self._street_distance = None
+        if self.sky_miss_share is not None and not 0.0 < self.sky_miss_share < 1.0:
+            raise ConfigError(f"sky_miss_share ({self.sky_miss_share}) must be in (0, 1)")
+        if self.street_off_share is not None:
+            if not 0.0 < self.street_off_share < 1.0:
+                raise ConfigError(f"street_off_share ({self.street_off_share}) must be in (0, 1)")
+            if self.rough_map.streets:
+                self._street_distance = StreetDistance(self.rough_map.streets)
 
     # ------------------------------------------------------------------ state
     def start(
@@ -226,6 +257,13 @@ class GlobalStart:
 
     def predicted_disparity(self, u: FloatArray) -> FloatArray:
         """``(P, C)`` disparity of the nearest map wall along each column's ray from every particle."""
+        return self._cast(u, 0)[0]
+
+    def _cast(self, u: FloatArray, n_elevation: int | None = None) -> tuple[FloatArray, FloatArray]:
+        """Per particle and column ``u - cx``: the nearest map wall's disparity (0 where none within
+        ``max_range_m``) and the largest ``tan`` elevation above the camera of the map walls' tops along
+        the ray, each wall counted ``min(height, sky_wall_height_m)`` high (``-inf`` where none), the
+        latter for the last ``n_elevation`` columns only (all by default; ``-inf`` for the others)."""
         cam = self.camera
         p = self.particles
         c = np.array([p[:, :2].min(axis=0) - self.max_range_m, p[:, :2].max(axis=0) + self.max_range_m])
@@ -237,9 +275,12 @@ class GlobalStart:
             & (np.minimum(segs[:, 1], segs[:, 3]) <= c[1, 1])
         )
         segs = segs[keep]
+        rise = np.minimum(self._seg_heights[keep], self.sky_wall_height_m) - (self.camera_height_m or 0.0)
         out = np.zeros((len(p), u.size))
+        elev = np.full((len(p), u.size), -np.inf)
         if segs.size == 0 or u.size == 0:
-            return out
+            return out, elev
+        first_elevation = 0 if n_elevation is None else u.size - n_elevation
         q, e = segs[:, :2], segs[:, 2:] - segs[:, :2]
         step = max(1, 200_000 // max(1, u.size * len(segs)))
         k = -u / cam.focal_px  # robot-frame lateral slope of each column's ray (left positive)
@@ -254,32 +295,66 @@ class GlobalStart:
             sd = np.where(ok, den, 1.0)
             z = (qo[..., 0] * e[None, None, :, 1] - qo[..., 1] * e[None, None, :, 0]) / sd
             t = (qo[..., 0] * dy[..., None] - qo[..., 1] * dx[..., None]) / sd
-            z = np.where(ok & (z > 0.5) & (t >= 0) & (t <= 1), z, np.inf).min(axis=-1)
-            out[s0 : s0 + step] = np.where(np.isfinite(z) & (z <= self.max_range_m), cam.fb / z, 0.0)
-        return out
+            hit = ok & (z > 0.5) & (t >= 0) & (t <= 1) & (z <= self.max_range_m)
+            zmin = np.where(hit, z, np.inf).min(axis=-1)
+            out[s0 : s0 + step] = np.where(np.isfinite(zmin), cam.fb / zmin, 0.0)
+            if first_elevation < u.size:
+                h, zz = hit[:, first_elevation:], z[:, first_elevation:]
+                tan_top = np.where(h, rise / np.where(h, zz, 1.0), -np.inf)
+                elev[s0 : s0 + step, first_elevation:] = tan_top.max(axis=-1)
+        return out, elev
 
-    def log_likelihood(self, walls: Sequence[Any]) -> tuple[FloatArray, int]:
-        """The tempered log-likelihood of the frame's walls for every particle (``-inf`` inside a
-        building; module docstring) and the number of columns it rests on."""
+    def log_likelihood(
+        self, walls: Sequence[Any], skyline_v: FloatArray | None = None
+    ) -> tuple[FloatArray, int]:
+        """The tempered log-likelihood of the frame's walls (and, with ``skyline_v``, its sky) for every
+        particle (``-inf`` inside a building; module docstring) and the number of columns it rests on."""
         u, d_obs = self.observed_columns(walls)
-        if u.size == 0:
-            return np.zeros(len(self.particles)), 0
-        d_pred = self.predicted_disparity(u)
-        sig = self.sigma_d_px + self.rel_sigma * d_obs[None, :]
-        r = (d_pred - d_obs[None, :]) / sig
-        gauss = np.exp(-0.5 * r * r) / (np.sqrt(2 * np.pi) * sig)
-        d_span = max(float(d_obs.max()) * 2.0, 10.0)
-        lik = (1 - self.outlier) * gauss + self.outlier / d_span
-        ll = self.likelihood_power * np.log(lik).sum(axis=1)
+        sky_u, sky_tan = self.sky_columns(skyline_v)
+        n_columns = int(u.size + sky_u.size)
+        ll = np.zeros(len(self.particles))
+        if n_columns == 0:
+            return ll, 0
+        cast_u = np.concatenate([u, sky_u])
+        d_pred, elev = self._cast(cast_u, sky_u.size)
+        if u.size:
+            d_pred = d_pred[:, : u.size]
+            sig = self.sigma_d_px + self.rel_sigma * d_obs[None, :]
+            r = (d_pred - d_obs[None, :]) / sig
+            gauss = np.exp(-0.5 * r * r) / (np.sqrt(2 * np.pi) * sig)
+            d_span = max(float(d_obs.max()) * 2.0, 10.0)
+            lik = (1 - self.outlier) * gauss + self.outlier / d_span
+            ll += np.log(lik).sum(axis=1)
+        if sky_u.size:
+            seen_through = elev[:, u.size :] > sky_tan[None, :]
+            e = float(self.sky_miss_share)  # type: ignore[arg-type]
+            ll += np.where(seen_through, np.log(e), np.log1p(-e)).sum(axis=1)
+        ll *= self.likelihood_power
         ll[self._inside(self.particles[:, :2])] = -np.inf
-        return ll, int(u.size)
+        return ll, n_columns
 
-    def update(self, walls: Sequence[Any]) -> int:
-        """Weight the particles by the frame's walls; resample when needed. Returns the columns used."""
-        ll, n_columns = self.log_likelihood(walls)
+    def sky_columns(self, skyline_v: FloatArray | None) -> tuple[FloatArray, FloatArray]:
+        """``(u - cx, tan e)`` of up to ``n_columns`` columns where sky is seen down to row ``skyline_v[u]``
+        (the first non-sky row; ``-1``: no evidence), ``e`` the elevation of that row plus
+        ``sky_margin_px`` above the horizon row ``cy``: a map wall whose top stands higher was seen
+        through. Empty unless ``sky_miss_share`` and ``camera_height_m`` are set."""
+        if skyline_v is None or self.sky_miss_share is None or self.camera_height_m is None:
+            return np.zeros(0), np.zeros(0)
+        cam = self.camera
+        sky = np.asarray(skyline_v, dtype=float)
+        cols = np.round(np.linspace(2, sky.size - 3, self.n_columns)).astype(int)
+        rows = sky[cols]
+        ok = rows > 0
+        tan_e = (cam.cy_px - rows[ok] + self.sky_margin_px) / cam.focal_px
+        return cols[ok] - cam.cx_px, tan_e
+
+    def update(self, walls: Sequence[Any], skyline_v: FloatArray | None = None) -> int:
+        """Weight the particles by the frame's walls (and sky, :meth:`sky_columns`, and the streets,
+        :meth:`street_log_likelihood`); resample when needed. Returns the image columns used."""
+        ll, n_columns = self.log_likelihood(walls, skyline_v)
         if n_columns == 0:
             return 0
-        self.log_w = self.log_w + ll
+        self.log_w = self.log_w + ll + self.street_log_likelihood()
         m = np.max(self.log_w)
         if not np.isfinite(m):
             self.log_w = np.full(len(self.particles), -np.log(len(self.particles)))
@@ -288,6 +363,15 @@ class GlobalStart:
         if self.n_effective() < 0.5 * len(self.particles):
             self._resample()
         return n_columns
+
+    def street_log_likelihood(self) -> FloatArray:
+        """Per particle ``log((1 - e) exp(-r^2 / 2 s^2) + e)``: ``r`` its distance to the nearest street
+        centre line, ``s`` = ``street_lateral_std_m``, ``e`` = ``street_off_share`` (zeros when off)."""
+        if self._street_distance is None:
+            return np.zeros(len(self.particles))
+        r = self._street_distance(self.particles[:, :2]) / self.street_lateral_std_m
+        e = float(self.street_off_share)  # type: ignore[arg-type]
+        return np.log((1.0 - e) * np.exp(-0.5 * r * r) + e)
 
     def n_effective(self) -> float:
         w = np.exp(self.log_w)
@@ -315,3 +399,22 @@ class GlobalStart:
         pos_std = float(np.sqrt(np.linalg.eigvalsh(cov[:2, :2]).max()))
         conv = pos_std < self.handover_std_m and np.rad2deg(np.sqrt(cov[2, 2])) < self.handover_std_deg
         return GlobalStartEstimate(mean, cov, bool(conv), self.n_effective())
+
+
+class StreetDistance:
+    """Distance [m] from points to the nearest street centre line: a k-d tree (SciPy) of the lines
+    sampled every ``spacing_m`` (exact to ``spacing_m / 2``)."""
+
+    def __init__(self, streets: Sequence[Any], spacing_m: float = 0.5):
+        from scipy.spatial import cKDTree
+
+        samples = []
+        for street in streets:
+            line = np.asarray(street.line_xy, dtype=float)
+            for a, b in zip(line[:-1], line[1:], strict=True):
+                n = max(1, int(np.ceil(np.hypot(*(b - a)) / spacing_m)))
+                samples.append(a + np.linspace(0.0, 1.0, n + 1)[:, None] * (b - a))
+        self._tree = cKDTree(np.vstack(samples))
+
+    def __call__(self, xy: FloatArray) -> FloatArray:
+        return self._tree.query(np.asarray(xy, dtype=float))[0]

@@ -144,6 +144,10 @@ class RoughMapLocalizer:
         Probability of the loose single-linearisation gate of :meth:`frame_candidates`.
     max_candidates : int or None, default=None
         Individually compatible pairings kept per observation in the joint search (None: all).
+    corner_max_position_std_m : float or None, default=None
+        When set, a frame's corners are left out (counted in ``dropped``) while the prior position std
+        (largest axis) is above this: a corner is one column and one disparity, so from a wide prior
+        it fits many map corners, and a wrong pairing pulls the pose along the wall (None: always used).
     """
 
     rough_map: RoughMap
@@ -165,6 +169,7 @@ class RoughMapLocalizer:
     max_nodes: int = 5000
     pregate_probability: float = 1 - 1e-5
     max_candidates: int | None = None
+    corner_max_position_std_m: float | None = None
     ekf: EKF | None = None
     history: list[PoseRecord] = field(default_factory=list)
     dropped: dict[str, int] = field(default_factory=lambda: {"wall": 0, "vanishing_point": 0, "corner": 0})
@@ -194,6 +199,10 @@ class RoughMapLocalizer:
     @property
     def pose_cov(self) -> FloatArray:
         return self._filter().robot_cov
+
+    def position_std_m(self) -> float:
+        """Standard deviation of the position along its least certain axis [m]."""
+        return float(np.sqrt(np.linalg.eigvalsh(self.pose_cov[:2, :2]).max()))
 
     def _record(self, label: str) -> PoseRecord:
         ekf = self._filter()
@@ -794,7 +803,12 @@ class RoughMapLocalizer:
         self, walls: Sequence[Any], vps: Sequence[Any], corners: Sequence[Any]
     ) -> tuple[FeatureUpdate, FeatureUpdate, FeatureUpdate]:
         """Associate all features of a frame jointly (:meth:`associate`), then fuse walls, vanishing
-        points and corners in that order by the iterated EKF."""
+        points and corners in that order by the iterated EKF (corners only while the position std is
+        at most ``corner_max_position_std_m``)."""
+        limit = self.corner_max_position_std_m
+        if limit is not None and corners and self.position_std_m() > limit:
+            self.dropped["corner"] += len(corners)
+            corners = ()
         a = self.associate(walls, vps, corners)
         return (
             self.apply("wall", a.walls, start=a.solution),

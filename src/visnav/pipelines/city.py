@@ -23,7 +23,7 @@ Three experiments per city (each from pixels):
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -44,7 +44,15 @@ from visnav.maps.rough_map import RoughMap
 from visnav.pipelines.odometry import StageCallback, ignore_stage
 from visnav.sensors import OdometryLog
 from visnav.sim.campus import CampusRig, simulate_route
-from visnav.sim.city import CityWorld, MapErrorModel, kitti_rig, paper_rig, render_city_stereo, street_route
+from visnav.sim.city import (
+    CityWorld,
+    MapErrorModel,
+    driving_line,
+    kitti_rig,
+    paper_rig,
+    render_city_stereo,
+    street_route,
+)
 from visnav.sim.odometry import EncoderErrorModel
 from visnav.sim.robot import DiffDriveParams
 from visnav.trajectory import Trajectory
@@ -302,9 +310,14 @@ def build_city(
     errors: MapErrorModel | None = None,
     speed_mps: float = 2.0,
 ) -> City:
-    """Route (auto along the streets, or ``waypoints``), true world, drive with drawn odometry errors."""
+    """Route (auto: along the streets, driven in a lane off the map's centre lines, :func:`driving_line`; or
+    ``waypoints``, driven as given), true world, drive with drawn odometry errors."""
     r_route, r_world, r_odo, r_drive = rng.spawn(4)
-    wp = street_route(rough, r_route, length_m=route_length_m) if waypoints is None else waypoints
+    if waypoints is None:
+        on_map = street_route(rough, r_route, length_m=route_length_m)
+        wp = driving_line(rough, on_map, errors or MapErrorModel(), r_route)
+    else:
+        wp = waypoints
     world = CityWorld.from_rough_map(rough, r_world, errors, route_xy=wp)
     enc = city_encoder_errors(r_odo)
     route = simulate_route(
@@ -574,6 +587,14 @@ class GlobalRun:
     distance_to_converge_m: float
     final_error_m: float
     final_error_deg: float
+    handover_error_m: float = float("nan")
+    handover_error_deg: float = float("nan")
+
+
+HANDOVER_CORNER_STD_M = 1.0
+"""The EKF a global start hands over to fuses corners only once its position std is below this
+(:class:`~visnav.localization.localizer.RoughMapLocalizer` ``corner_max_position_std_m``; chosen on
+Karlsruhe, 50 starts of seed 1: success 0.60 at 1.0 and at 0.5 m, see ``docs/evaluation.md``)."""
 
 
 def global_once(
@@ -629,7 +650,8 @@ def global_start_frames(
             f = front.process(left, right, r_img)
             yield {
                 "odometry_span": (last, n), "increment": _increment(odo, last, n), "walls": f.walls,
-                "vanishing_points": f.vanishing_points, "corners": f.corners, "truth": gt.poses[n].copy(),
+                "vanishing_points": f.vanishing_points, "corners": f.corners,
+                "skyline_v": f.skyline.skyline_v.astype(np.float32), "truth": gt.poses[n].copy(),
                 "distance_m": float(np.hypot(*np.diff(gt.poses[n0 : n + 1, :2], axis=0).T).sum()),
             }
             last = n
@@ -648,6 +670,7 @@ def replay_global_start(
     track_frames: int = 5,
     n_particles: int = 3000,
     pf_options: dict[str, Any] | None = None,
+    ekf_options: dict[str, Any] | None = None,
 ) -> GlobalRun:
     """The particle filter and the EKF it hands over to, on the frames of :func:`global_start_frames`
     (``start``: its dict plus ``pf_rng_state``, the particle filter's generator state), recorded or
@@ -661,6 +684,7 @@ def replay_global_start(
         n_particles=n_particles,
         distance_std_m_per_sqrt_m=calib.distance_std_m_per_sqrt_m,
         yaw_std_rad_per_sqrt_m=calib.yaw_std_rad_per_sqrt_m,
+        camera_height_m=rig.camera_height_m,
         **(pf_options or {}),
     )
     pf.start(start["centre"], radius_m * 1.2, r_pf)
@@ -672,14 +696,17 @@ def replay_global_start(
         truth = step["truth"]
         if loc is None:
             pf.predict(*step["increment"], r_pf)
-            pf.update(step["walls"])
+            pf.update(step["walls"], step.get("skyline_v"))
             est = pf.estimate()
             if est.converged or k == max_frames - 1:
                 if not est.converged:
                     break
                 conv_k, conv_d = k, step["distance_m"]
+                e0 = est.mean - truth
+                handover = float(np.hypot(*e0[:2])), float(abs(np.rad2deg(wrap_angle(e0[2]))))
                 cov = est.cov * 2.0 + np.diag([1.0, 1.0, np.deg2rad(2.0) ** 2])
-                loc = calib.localizer(city.rough, rig)
+                options = {"corner_max_position_std_m": HANDOVER_CORNER_STD_M} | (ekf_options or {})
+                loc = replace(calib.localizer(city.rough, rig), **options)
                 loc.start(est.mean, cov)
                 loc.update_frame(step["walls"], step["vanishing_points"], step["corners"])
         else:
@@ -695,7 +722,7 @@ def replay_global_start(
     err_m, err_deg = float(np.hypot(*e[:2])), float(abs(np.rad2deg(wrap_angle(e[2]))))
     if loc is None:
         return GlobalRun(False, False, -1, float("nan"), err_m, err_deg)
-    return GlobalRun(err_m < 3.0 and err_deg < 5.0, True, conv_k + 1, conv_d, err_m, err_deg)
+    return GlobalRun(err_m < 3.0 and err_deg < 5.0, True, conv_k + 1, conv_d, err_m, err_deg, *handover)
 
 
 def _increment(odo: OdometryLog, a: int, b: int) -> tuple[float, float]:
@@ -780,9 +807,16 @@ def global_task(task: dict[str, Any]) -> GlobalRun:
     """One global start at a random route frame."""
     _, city, rig = _city_from_task(task)
     rng = np.random.default_rng([task["seed"], 2, task["k"]])
-    n_frames = len(city.frame_steps)
-    start = int(rng.integers(0, max(1, n_frames - 35)))
+    start = global_start_frame(rng, len(city.frame_steps))
     return global_once(city, rig, CityCalibration.load(), start, rng, n_particles=task.get("particles", 2000))
+
+
+def global_start_frame(
+    rng: np.random.Generator, n_frames: int, max_frames: int = 50, track_frames: int = 5
+) -> int:
+    """A route frame to start from that leaves the filter its ``max_frames`` and the EKF its
+    ``track_frames`` before the route ends (the route's first frame when it is shorter)."""
+    return int(rng.integers(0, max(1, n_frames - max_frames - track_frames)))
 
 
 def run_city(

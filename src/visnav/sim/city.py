@@ -17,6 +17,10 @@ that the localiser is never told (it sees only the map and its own, calibrated, 
   (``height_source == "default"``) drawn as 1-8 storeys of 3.0-3.6 m;
 * occluders the map does not hold: street trees (trunk and crown) on average every ``tree_every_m`` on each
   side of the streets near the route, parked vehicles every ``vehicle_every_m``;
+* streets where the map does not quite have them: a robot on a street drives in its lane, ``lane_offset_m``
+  to the right of the map's centre line, and the centre line itself is off by a lateral error that varies
+  smoothly along the street (std ``sigma_street_m``, correlation length ``street_error_length_m``;
+  :func:`driving_line`); the driven line keeps 1.5 m from the map's buildings;
 * a sky with a vertical gradient and soft clouds (fixed to directions, so both cameras see them alike), and
   textured facades with a window grid whose floor height, spacing and contrast vary per building.
 
@@ -92,6 +96,9 @@ class MapErrorModel:
     height_log_std: float = 0.2
     tree_every_m: float = 45.0
     vehicle_every_m: float = 50.0
+    lane_offset_m: float = 1.5
+    sigma_street_m: float = 1.0
+    street_error_length_m: float = 50.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -100,8 +107,11 @@ class MapErrorModel:
             "sigma_vertex_m",
             "unmapped_per_km",
             "height_log_std",
+            "lane_offset_m",
+            "sigma_street_m",
         ):
             check_non_negative(name, getattr(self, name))
+        check_positive("street_error_length_m", self.street_error_length_m)
         for name in ("p_demolished", "p_merge", "p_split"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
@@ -123,6 +133,8 @@ class MapErrorModel:
             height_log_std=0,
             tree_every_m=1e9,
             vehicle_every_m=1e9,
+            lane_offset_m=0,
+            sigma_street_m=0,
         )
 
 
@@ -425,7 +437,9 @@ def _street_occluders(
     out: list[tuple[FloatArray, float, float, int]] = []
     from scipy.spatial import cKDTree
 
-    drive = np.vstack([_densify(ln, 1.0) for ln in lines]) if lines else np.zeros((0, 2))
+    with_route = route_xy is not None and len(route_xy) >= 2
+    drive_lines = lines + ([np.asarray(route_xy, dtype=float)] if with_route else [])
+    drive = np.vstack([_densify(ln, 1.0) for ln in drive_lines]) if drive_lines else np.zeros((0, 2))
     drive_tree = cKDTree(drive) if len(drive) else None
     foot = _Footprints(buildings)
     for line in lines:
@@ -714,6 +728,44 @@ def street_graph(rough: RoughMap, *, clearance_m: float = 2.0):  # noqa: ANN201 
             g.add_node(kb, xy=b)
             g.add_edge(ka, kb, length_m=float(np.hypot(*(b - a))))
     return g
+
+
+def driving_line(
+    rough: RoughMap, waypoints: FloatArray, err: MapErrorModel, rng: np.random.Generator
+) -> FloatArray:
+    """Where a robot drives along ``waypoints`` on the map's street centre lines (:class:`MapErrorModel`):
+    each waypoint moved to the right of the direction of travel by ``lane_offset_m`` plus a smooth lateral
+    error (white noise on a 5 m grid, Gaussian-smoothed to ``street_error_length_m``, scaled to std
+    ``sigma_street_m``); where that comes within 1.5 m of a map building, the offset is halved until clear
+    (at most four times, then none)."""
+    from scipy.ndimage import gaussian_filter1d
+
+    wp = np.asarray(waypoints, dtype=float)
+    if len(wp) < 2 or (err.lane_offset_m == 0 and err.sigma_street_m == 0):
+        return wp.copy()
+    seg = np.diff(wp, axis=0)
+    seg /= np.maximum(np.hypot(*seg.T), 1e-9)[:, None]
+    tangent = np.vstack([seg[:1], seg[:-1] + seg[1:], seg[-1:]])
+    tangent /= np.maximum(np.hypot(*tangent.T), 1e-9)[:, None]
+    right = np.column_stack([tangent[:, 1], -tangent[:, 0]])
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(wp, axis=0).T))])
+    grid = np.arange(0.0, s[-1] + 5.0, 5.0)
+    white = rng.standard_normal(len(grid) + 40)
+    smooth = gaussian_filter1d(white, err.street_error_length_m / 5.0 / 2.0, mode="wrap")[20:-20]
+    smooth *= err.sigma_street_m / max(float(np.std(smooth)), 1e-9)
+    offset = err.lane_offset_m + np.interp(s, grid, smooth)
+    foot = _Footprints([b.polygon_xy for b in rough.buildings]) if rough.buildings else None
+    for _ in range(5):
+        line = wp + offset[:, None] * right
+        if foot is None:
+            break
+        bad = foot.near(line, 1.5)
+        if not bad.any():
+            break
+        offset[bad] *= 0.5
+    else:
+        offset[foot.near(wp + offset[:, None] * right, 1.5)] = 0.0
+    return wp + offset[:, None] * right
 
 
 def street_route(
