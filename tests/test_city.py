@@ -494,3 +494,12 @@ def test_global_start_street_and_sky_evidence(karlsruhe):
     order = np.argsort(through[free])
     assert np.all(np.diff(ll[free][order]) <= 1e-9)  # more seen-through columns, lower likelihood
     assert pf.sky_columns(np.full(cam.width_px, -1.0))[0].size == 0  # no sky, no evidence
+
+
+def test_street_distance_without_a_usable_street_is_infinite():
+    from types import SimpleNamespace
+
+    from visnav.localization.global_start import StreetDistance
+
+    field = StreetDistance([SimpleNamespace(line_xy=np.zeros((1, 2)))])
+    assert np.all(np.isinf(field(np.zeros((3, 2)))))

@@ -35,7 +35,8 @@ Robotics*, 2005, Table 8.2, "MCL"):
   ``street_off_share``, the chance of being off the mapped streets (car parks, private roads). Hypotheses
   that drive through parks and across blocks die out; the truth, in its lane a metre or two off the
   centre line, keeps most of its weight. Both terms: 0.05 a priori, kept after Karlsruhe (50 starts,
-  success 0.60 with both against 0.54 streets alone and 0.56 sky alone);
+  with the hand-over EKF's corner rule of :mod:`visnav.pipelines.city`: success 0.60 with both against
+  0.54 streets alone and 0.56 sky alone);
 * **resampling**: systematic, when the effective sample size falls below half the particles;
 * **street prior** (``on_streets``, default on): a robot on a city map drives on its streets, so the
   particles start along the map's street centre lines inside the disc (offset across the street by
@@ -336,8 +337,9 @@ class GlobalStart:
     def sky_columns(self, skyline_v: FloatArray | None) -> tuple[FloatArray, FloatArray]:
         """``(u - cx, tan e)`` of up to ``n_columns`` columns where sky is seen down to row ``skyline_v[u]``
         (the first non-sky row; ``-1``: no evidence), ``e`` the elevation of that row plus
-        ``sky_margin_px`` above the horizon row ``cy``: a map wall whose top stands higher was seen
-        through. Empty unless ``sky_miss_share`` and ``camera_height_m`` are set."""
+        ``sky_margin_px`` above the horizon row ``cy`` (a level camera, as in the city pipeline): a map
+        wall whose top stands higher was seen through. Empty unless ``sky_miss_share`` and
+        ``camera_height_m`` are set."""
         if skyline_v is None or self.sky_miss_share is None or self.camera_height_m is None:
             return np.zeros(0), np.zeros(0)
         cam = self.camera
@@ -414,7 +416,11 @@ class StreetDistance:
             for a, b in zip(line[:-1], line[1:], strict=True):
                 n = max(1, int(np.ceil(np.hypot(*(b - a)) / spacing_m)))
                 samples.append(a + np.linspace(0.0, 1.0, n + 1)[:, None] * (b - a))
-        self._tree = cKDTree(np.vstack(samples))
+        self._tree = cKDTree(np.vstack(samples)) if samples else None
 
     def __call__(self, xy: FloatArray) -> FloatArray:
-        return self._tree.query(np.asarray(xy, dtype=float))[0]
+        """Distances ``(N,)`` of the points ``(N, 2)``; infinite when no street has two points."""
+        pts = np.asarray(xy, dtype=float)
+        if self._tree is None:
+            return np.full(len(pts), np.inf)
+        return self._tree.query(pts)[0]
