@@ -52,7 +52,7 @@ evaluate: $(STAMP)
 	for s in 0 100 101 102; do $(BIN)/python benchmarks/slam_realtime.py --seed $$s || exit 1; done
 	for f in intel aces freiburg-079; do $(BIN)/visnav grid --carmen $${VISNAV_DATA:-../shared/datasets}/carmen_logs/$$f-corrected.log.gz --out runs/grid-$$f --overwrite || exit 1; done
 	$(BIN)/python benchmarks/localize_montecarlo.py --runs 50 --jobs 2
-	for c in karlsruhe_kitti_2011_09_26_drive_0005 milan_bicocca singapore_nus_kentridge; do $(BIN)/python benchmarks/global_start_replay.py --map $${VISNAV_DATA:-../shared/datasets}/osm/$$c.osm --seed 1 --starts 20 --jobs 2 --quiet --pf '{"likelihood_power": 1.0, "handover_std_m": 2.5}' --pf '{}' || exit 1; done
+	for c in karlsruhe_kitti_2011_09_26_drive_0005 milan_bicocca singapore_nus_kentridge; do $(BIN)/python benchmarks/global_start_replay.py --map $${VISNAV_DATA:-../shared/datasets}/osm/$$c.osm --seed 1 --starts 50 --jobs 2 --quiet --pf '{}' && $(BIN)/python benchmarks/global_start_replay.py --map $${VISNAV_DATA:-../shared/datasets}/osm/$$c.osm --seed 1 --starts 50 --jobs 2 --quiet --pf '{"street_off_share": null, "sky_miss_share": null}' --ekf '{"corner_max_position_std_m": null}' || exit 1; done
 	$(BIN)/visnav teach elevator --trials 50 --seed 7 --jobs 2 --out runs/teach-trials-seed7 --overwrite
 	$(BIN)/python benchmarks/detection.py --split valid --skip-voc --skip-sim
 	$(BIN)/visnav attend eval --task all --seed 0 --seeds 3 --runs 20 --workers 2 --methods select,select@0.8,select@1,all,single,random,greedy,logreg --out runs/attend-eval --overwrite

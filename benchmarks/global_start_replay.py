@@ -1,15 +1,15 @@
 """Global start on a real city map: record the front end's output once per start, then replay the
 particle filter (and the EKF it hands over to) on it with any :class:`GlobalStart` settings.
 
-The frames of a start (the stereo renders of the city and the front end's walls, vanishing points and
-corners) cost about 0.4 s each here; replaying the particle filter on them about half of that. Recording
-them once lets the filter's settings be compared on identical inputs (``--pf`` given several times), as
-:func:`visnav.pipelines.city.global_once` runs them (same starts, same draws).
+Recording 50 starts of 55 frames (the stereo renders of the city and the front end's walls, skyline,
+vanishing points and corners) took about 0.06 s of CPU per frame here (2026-12-21, 2-core VM); replaying
+one start's filter and EKF on them about 14 s of CPU, most of it the EKF's joint association and the
+particles' ray cast. Recording once lets the filter's settings be compared on identical inputs (``--pf``
+given several times), as :func:`visnav.pipelines.city.global_once` runs them (same starts, same draws).
 
 Run: ``python benchmarks/global_start_replay.py --map ../shared/datasets/osm/CITY.osm --seed 1
---starts 20 [--jobs 2] [--quiet] [--pf '{"on_streets": false}' --pf '{}']``; the recordings are kept
-under ``runs/global-start-cache/``.
-"""
+--starts 50 --jobs 2 [--quiet] [--pf '{"street_off_share": null}' --pf '{}'] [--ekf '{...}']``; the
+recordings are kept under ``runs/global-start-cache/``."""
 
 from __future__ import annotations
 
@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from visnav.pipelines.city import (
+    GLOBAL_MAX_FRAMES,
+    GLOBAL_TRACK_FRAMES,
     CityCalibration,
     GlobalRun,
     _city_from_task,
@@ -31,7 +33,7 @@ from visnav.pipelines.city import (
 )
 from visnav.pipelines.runner import run_many
 
-MAX_FRAMES, TRACK_FRAMES = 50, 5
+MAX_FRAMES, TRACK_FRAMES = GLOBAL_MAX_FRAMES, GLOBAL_TRACK_FRAMES
 
 
 def record_start(task: dict) -> dict:

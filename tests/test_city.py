@@ -445,15 +445,14 @@ def test_driving_line_keeps_its_lane_off_the_map_centre_line(karlsruhe):
 
 
 def test_street_distance_matches_the_exact_segment_distance(karlsruhe):
+    from visnav.geometry import point_segment_distance
     from visnav.localization.global_start import StreetDistance
 
     segs = np.concatenate([np.column_stack([s.line_xy[:-1], s.line_xy[1:]]) for s in karlsruhe.streets])
     rng = np.random.default_rng(0)
     lo, hi = segs[:, :2].min(axis=0), segs[:, :2].max(axis=0)
     pts = lo + rng.random((300, 2)) * (hi - lo)
-    a, e = segs[:, :2], segs[:, 2:] - segs[:, :2]
-    t = np.clip(np.einsum("pmk,mk->pm", pts[:, None] - a[None], e) / (e * e).sum(axis=1), 0, 1)
-    exact = np.hypot(*(a[None] + t[..., None] * e[None] - pts[:, None]).transpose(2, 0, 1)).min(axis=1)
+    exact = point_segment_distance(pts, segs).min(axis=1)
     field = StreetDistance(karlsruhe.streets, spacing_m=0.5)
     assert np.all(field(pts) >= exact - 1e-9) and np.all(field(pts) <= exact + 0.25 + 1e-9)
 

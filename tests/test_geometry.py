@@ -94,3 +94,14 @@ def test_fit_line_tls_rejects_one_point():
 def test_line_intersection():
     assert np.allclose(g.line_intersection([1, 0, 2], [0, 1, 3]), [2, 3])
     assert g.line_intersection([1, 0, 2], [1, 0, 5]) is None
+
+
+def test_densify_polyline_keeps_vertices_and_bounds_the_spacing():
+    from visnav.geometry import densify_polyline
+
+    line = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 3.0]])
+    dense = densify_polyline(line, 0.75)
+    assert np.hypot(*np.diff(dense, axis=0).T).max() <= 0.75 + 1e-12
+    for v in line:
+        assert np.min(np.hypot(*(dense - v).T)) < 1e-12
+    np.testing.assert_array_equal(densify_polyline(line[:1], 1.0), line[:1])

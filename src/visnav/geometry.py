@@ -30,6 +30,7 @@ __all__ = [
     "arc_displacement",
     "arc_step",
     "point_segment_distance",
+    "densify_polyline",
     "segment_intersection",
     "ray_segment_intersection",
     "fit_line_tls",
@@ -136,6 +137,18 @@ def point_segment_distance(points: ArrayLike, segments: ArrayLike) -> FloatArray
     t = np.clip(t, 0.0, 1.0)
     closest = a + t[..., None] * ab
     return np.linalg.norm(p - closest, axis=-1)
+
+
+def densify_polyline(points: ArrayLike, step_m: float) -> FloatArray:
+    """The polyline ``(N, 2)`` with points inserted so that consecutive points are at most ``step_m``
+    apart (its vertices kept, in order)."""
+    pts = np.atleast_2d(np.asarray(points, dtype=float))
+    out = [pts[:1]]
+    for a, b in zip(pts[:-1], pts[1:], strict=True):
+        n = int(np.ceil(np.hypot(*(b - a)) / step_m))
+        t = np.linspace(0, 1, max(n, 1) + 1)[1:, None]
+        out.append(a + t * (b - a))
+    return np.vstack(out)
 
 
 def _cross(u: FloatArray, v: FloatArray) -> FloatArray:

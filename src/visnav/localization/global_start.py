@@ -60,7 +60,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from visnav.errors import ConfigError, check_positive
-from visnav.geometry import wrap_angle
+from visnav.geometry import densify_polyline, wrap_angle
 from visnav.maps.rough_map import RoughMap
 from visnav.vision.stereo import StereoCamera
 
@@ -405,17 +405,14 @@ class GlobalStart:
 
 class StreetDistance:
     """Distance [m] from points to the nearest street centre line: a k-d tree (SciPy) of the lines
-    sampled every ``spacing_m`` (exact to ``spacing_m / 2``)."""
+    sampled every ``spacing_m`` (:func:`visnav.geometry.densify_polyline`; exact to ``spacing_m / 2``).
+    :func:`visnav.geometry.point_segment_distance` is exact but costs particles x segments per frame."""
 
     def __init__(self, streets: Sequence[Any], spacing_m: float = 0.5):
         from scipy.spatial import cKDTree
 
-        samples = []
-        for street in streets:
-            line = np.asarray(street.line_xy, dtype=float)
-            for a, b in zip(line[:-1], line[1:], strict=True):
-                n = max(1, int(np.ceil(np.hypot(*(b - a)) / spacing_m)))
-                samples.append(a + np.linspace(0.0, 1.0, n + 1)[:, None] * (b - a))
+        lines = [np.asarray(s.line_xy, dtype=float) for s in streets]
+        samples = [densify_polyline(line, spacing_m) for line in lines if len(line) >= 2]
         self._tree = cKDTree(np.vstack(samples)) if samples else None
 
     def __call__(self, xy: FloatArray) -> FloatArray:

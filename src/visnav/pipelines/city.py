@@ -23,7 +23,7 @@ Three experiments per city (each from pixels):
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -222,14 +222,13 @@ class CityCalibration:
             yaw_std_rad_per_sqrt_m=self.yaw_std_rad_per_sqrt_m,
         )
 
-    def localizer(self, rough: RoughMap, rig: CampusRig) -> RoughMapLocalizer:
+    def localizer(self, rough: RoughMap, rig: CampusRig, **overrides: Any) -> RoughMapLocalizer:
         """The EKF with these noise models; features are predicted out to where a wall's disparity is
         2.5 px (at most 80 m), and the joint search is limited to 6 walls, 6 corners, the 4 most compatible
         map features per observation and 600 nodes
-        (candidates pre-gated at 99.9% when the prior is tight)."""
-        return RoughMapLocalizer(
-            rough,
-            rig.camera,
+        (candidates pre-gated at 99.9% when the prior is tight); ``overrides``: other
+        :class:`RoughMapLocalizer` options."""
+        options: dict[str, Any] = dict(
             motion=self.odometry(),
             wall_cov_scale=self.wall_cov_scale,
             vp_var_scale=self.vp_var_scale,
@@ -241,6 +240,7 @@ class CityCalibration:
             pregate_probability=0.999,
             max_candidates=4,
         )
+        return RoughMapLocalizer(rough, rig.camera, **(options | overrides))
 
 
 def city_encoder_errors(rng: np.random.Generator) -> EncoderErrorModel:
@@ -591,6 +591,10 @@ class GlobalRun:
     handover_error_deg: float = float("nan")
 
 
+GLOBAL_MAX_FRAMES, GLOBAL_TRACK_FRAMES = 50, 5
+"""Frames the particles of a global start may take to converge (250 m at 5 m per frame), and frames the
+EKF then tracks before the start is judged."""
+
 HANDOVER_CORNER_STD_M = 1.0
 """The EKF a global start hands over to fuses corners only once its position std is below this
 (:class:`~visnav.localization.localizer.RoughMapLocalizer` ``corner_max_position_std_m``; chosen on
@@ -605,8 +609,8 @@ def global_once(
     rng: np.random.Generator,
     *,
     radius_m: float = 50.0,
-    max_frames: int = 50,
-    track_frames: int = 5,
+    max_frames: int = GLOBAL_MAX_FRAMES,
+    track_frames: int = GLOBAL_TRACK_FRAMES,
     **filter_options: Any,
 ) -> GlobalRun:
     """From a prior mean 50 m off (uniform in the disc) and any heading: particles until they converge,
@@ -666,8 +670,8 @@ def replay_global_start(
     start: dict[str, Any],
     *,
     radius_m: float = 50.0,
-    max_frames: int = 50,
-    track_frames: int = 5,
+    max_frames: int = GLOBAL_MAX_FRAMES,
+    track_frames: int = GLOBAL_TRACK_FRAMES,
     n_particles: int = 3000,
     pf_options: dict[str, Any] | None = None,
     ekf_options: dict[str, Any] | None = None,
@@ -706,7 +710,7 @@ def replay_global_start(
                 handover = float(np.hypot(*e0[:2])), float(abs(np.rad2deg(wrap_angle(e0[2]))))
                 cov = est.cov * 2.0 + np.diag([1.0, 1.0, np.deg2rad(2.0) ** 2])
                 options = {"corner_max_position_std_m": HANDOVER_CORNER_STD_M} | (ekf_options or {})
-                loc = replace(calib.localizer(city.rough, rig), **options)
+                loc = calib.localizer(city.rough, rig, **options)
                 loc.start(est.mean, cov)
                 loc.update_frame(step["walls"], step["vanishing_points"], step["corners"])
         else:
@@ -812,7 +816,10 @@ def global_task(task: dict[str, Any]) -> GlobalRun:
 
 
 def global_start_frame(
-    rng: np.random.Generator, n_frames: int, max_frames: int = 50, track_frames: int = 5
+    rng: np.random.Generator,
+    n_frames: int,
+    max_frames: int = GLOBAL_MAX_FRAMES,
+    track_frames: int = GLOBAL_TRACK_FRAMES,
 ) -> int:
     """A route frame to start from that leaves the filter its ``max_frames`` and the EKF its
     ``track_frames`` before the route ends (the route's first frame when it is shorter)."""

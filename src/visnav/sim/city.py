@@ -40,6 +40,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from visnav.errors import ConfigError, check_non_negative, check_positive
+from visnav.geometry import densify_polyline
 from visnav.maps.rough_map import RoughMap, polygon_is_simple
 from visnav.sim.campus import CampusRig, _atlas, _noise_texture, _wrap
 from visnav.vision.stereo import CameraTilt
@@ -432,14 +433,14 @@ def _street_occluders(
         from scipy.spatial import cKDTree
 
         route = np.asarray(route_xy, dtype=float)
-        tree = cKDTree(_densify(route, 2.0))
+        tree = cKDTree(densify_polyline(route, 2.0))
         lines = [ln for ln in lines if tree.query(ln)[0].min() < 150.0] or [route]
     out: list[tuple[FloatArray, float, float, int]] = []
     from scipy.spatial import cKDTree
 
     with_route = route_xy is not None and len(route_xy) >= 2
     drive_lines = lines + ([np.asarray(route_xy, dtype=float)] if with_route else [])
-    drive = np.vstack([_densify(ln, 1.0) for ln in drive_lines]) if drive_lines else np.zeros((0, 2))
+    drive = np.vstack([densify_polyline(ln, 1.0) for ln in drive_lines]) if drive_lines else np.zeros((0, 2))
     drive_tree = cKDTree(drive) if len(drive) else None
     foot = _Footprints(buildings)
     for line in lines:
@@ -510,15 +511,6 @@ def _min_dist(pts: FloatArray, tree: Any) -> FloatArray:
     if tree is None or len(pts) == 0:
         return np.full(len(pts), np.inf)
     return tree.query(pts)[0]
-
-
-def _densify(pts: FloatArray, step_m: float) -> FloatArray:
-    out = [pts[:1]]
-    for a, b in zip(pts[:-1], pts[1:], strict=True):
-        n = int(np.ceil(np.hypot(*(b - a)) / step_m))
-        t = np.linspace(0, 1, max(n, 1) + 1)[1:, None]
-        out.append(a + t * (b - a))
-    return np.vstack(out)
 
 
 # ----------------------------------------------------------------------------- rendering
@@ -737,7 +729,7 @@ def driving_line(
     each waypoint moved to the right of the direction of travel by ``lane_offset_m`` plus a smooth lateral
     error (white noise on a 5 m grid, Gaussian-smoothed to ``street_error_length_m``, scaled to std
     ``sigma_street_m``); where that comes within 1.5 m of a map building, the offset is halved until clear
-    (at most four times, then none)."""
+    (at most five times, then none)."""
     from scipy.ndimage import gaussian_filter1d
 
     wp = np.asarray(waypoints, dtype=float)
