@@ -183,6 +183,32 @@ def test_selection_is_lazy(learnt):
     assert len(calls) == sum(len(s.selected) for s in steps) < 3 * len(images)
 
 
+def test_budget_caps_the_extractors_computed(learnt):
+    """``max_extractors`` bounds what a step computes; without it the loop may run every extractor."""
+    _, _, m, _ = learnt
+    images, _ = _synthetic_episode(np.random.default_rng(13), n=30)
+    free = AttentionSelector(m, entropy_threshold=0.01)  # a threshold the posterior seldom reaches
+    capped = AttentionSelector(m, entropy_threshold=0.01, max_extractors=1)
+    free_steps, capped_steps = [free.step(im) for im in images], [capped.step(im) for im in images]
+    assert max(len(s.selected) for s in free_steps) == m.n_extractors
+    assert all(len(s.selected) == 1 for s in capped_steps)
+    # the first pick is the same with or without the budget
+    assert [s.selected[0] for s in capped_steps] == [s.selected[0] for s in free_steps]
+    with pytest.raises(ConfigError, match="max_extractors"):
+        AttentionSelector(m, max_extractors=m.n_extractors + 1)
+
+
+def test_expected_entropy_without_the_stacked_states(learnt):
+    """Extractors of unequal dimension cannot be stacked: the per-extractor path gives the same."""
+    _, _, m, _ = learnt
+    sel = AttentionSelector(m)
+    idx = np.arange(len(m.actions))
+    raw = sel._raw_log_kernel({0: m.states[0][3]}, idx)
+    stacked = sel._expected_raw(raw, idx, 1, [1, 2])
+    sel._stacked = None
+    assert np.allclose(sel._expected_raw(raw, idx, 1, [1, 2]), stacked, rtol=1e-12)
+
+
 def test_bad_selector_options(learnt):
     _, _, m, _ = learnt
     with pytest.raises(ConfigError, match="mode"):

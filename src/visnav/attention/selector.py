@@ -14,9 +14,9 @@ Seed 000, third paper, "Feature Extractor Selection": at every step the robot
    ``C_U = U`` (the extractors already run are not run again). To keep this cheap (our choice):
    with nothing observed the expected entropies depend on ``C_U`` only and are computed once per
    instance set; after the first pick they are computed for a ``shortlist`` of the remaining
-   extractors, those best on ``C_U``;
+   extractors, those best on ``C_U`` (by default all of them);
    optionally (``gain_threshold``) the loop also stops when no extractor is expected to lower
-   the entropy by that much;
+   the entropy by that much, and (``max_extractors``) computes at most that many per step;
 4. acts with ``argmax_a P_C(a | S_o)``.
 
 Extractors are run lazily: only those chosen are computed, each timed (``StepResult.extractor_s``),
@@ -112,7 +112,7 @@ class AttentionSelector:
         ``H_th`` [nats].
     history : int, default=5
         ``h``, the number of past steps whose substates choose the subsets.
-    count_threshold : int, default=2
+    count_threshold : int, default=0
         ``C_th``: a subset is used when more than this many of the ``h`` past states fall in its support.
     support_radius : float, default=2.0
         "In the support" = within this many bandwidths (root-mean-square per dimension) of an instance.
@@ -122,9 +122,12 @@ class AttentionSelector:
         Instances (largest posterior weight) over which the expected entropy is computed.
     n_voters : int, default=96
         Instances (largest posterior weight) that vote in each expected posterior.
-    shortlist : int, default=4
+    shortlist : int, default=10
         After the first pick, the expected entropy is computed for this many remaining extractors,
-        those of least expected entropy on ``C_U`` with nothing observed (cached per ``C_U``).
+        those of least expected entropy on ``C_U`` with nothing observed (cached per ``C_U``); with
+        the benchmark's bank of 10, the default is every one (the paper's rule). Chosen on the tune
+        seeds: a shortlist of 4 was slightly cheaper but left out the extractor that matters only
+        locally (``docs/evaluation.md``).
     gain_threshold : float, default=0.0
         Stop selecting, too, when the best expected entropy is not below the current one by more
         than this [nats] (no extractor promises information; 0: the paper's rule alone).
@@ -132,6 +135,10 @@ class AttentionSelector:
         Stop selecting, too, once something is observed, when no extractor of the shortlist is
         expected to change the decision ``argmax P_C(a | S_o)`` with at least this probability (the
         same outcomes as the expected entropy; 0: the paper's rule alone).
+    max_extractors : int or None, default=None
+        ``"select"`` computes at most this many extractors per step (our choice, not the paper's:
+        a budget); once it is reached the loop goes on only with those already computed (on
+        ``C_U = U`` when ``C_U`` has run out). None: every extractor may be computed.
     subset : sequence of int or None
         The extractors of ``mode="subset"`` (default: the largest information gain alone).
     random_size : float or None
@@ -149,14 +156,15 @@ class AttentionSelector:
         mode: str = "select",
         entropy_threshold: float = 0.6,
         history: int = 5,
-        count_threshold: int = 2,
+        count_threshold: int = 0,
         support_radius: float = 2.0,
         prior_weight: float = 2.0,
         n_expect: int = 12,
         n_voters: int = 96,
-        shortlist: int = 4,
+        shortlist: int = 10,
         gain_threshold: float = 0.0,
         change_threshold: float = 0.0,
+        max_extractors: int | None = None,
         subset: Sequence[int] | None = None,
         random_size: float | None = None,
         rng: np.random.Generator | None = None,
@@ -172,6 +180,8 @@ class AttentionSelector:
         if not prior_weight > 0:
             raise ConfigError(f"prior_weight ({prior_weight!r}) must be > 0")
         n = model.n_extractors
+        if max_extractors is not None and not 1 <= max_extractors <= n:
+            raise ConfigError(f"max_extractors ({max_extractors!r}) must be in [1, {n}] or None")
         if mode == "random" and (random_size is None or not 1.0 <= random_size <= n):
             raise ConfigError(f"random_size ({random_size!r}) must be in [1, {n}] for mode 'random'")
         chosen = [int(np.argmax(model.info_gain))] if subset is None else [int(i) for i in subset]
@@ -189,6 +199,7 @@ class AttentionSelector:
         self.shortlist = shortlist
         self.gain_threshold = gain_threshold
         self.change_threshold = change_threshold
+        self.max_extractors = max_extractors
         self._current_action = -1
         self._last_change = np.zeros(0)
         self._best_change = 1.0
@@ -201,8 +212,17 @@ class AttentionSelector:
         self._by_subset = np.argsort(model.subsets, kind="stable")
         self._subset_starts = np.searchsorted(model.subsets[self._by_subset], np.arange(model.n_subsets))
         self._dims = np.array([s.shape[1] for s in model.states])
+        # every instance's substates in bandwidth units s / h_i and their squared norms, stacked
+        # (n_extractors, N, d) when the extractors' d are equal, so that the expected entropies gather
+        # all candidates in one indexing
+        self._scaled = [st / h for st, h in zip(model.states, model.bandwidths, strict=True)]
+        self._scaled_sq = [np.einsum("nd,nd->n", st, st) for st in self._scaled]
+        same_dim = len(set(self._dims.tolist())) == 1
+        self._stacked = np.stack(self._scaled) if same_dim else None
+        self._stacked_sq = np.stack(self._scaled_sq) if same_dim else None
+        self._loo_masks: dict[tuple[int, int], FloatArray] = {}
         self._ranking: dict[tuple[int, ...], FloatArray] = {}
-        self._priors: dict[int, tuple[IntArray, FloatArray]] = {}
+        self._priors: dict[int, tuple[IntArray, FloatArray, IntArray]] = {}
         self._instance_sets: dict[tuple[int, ...], IntArray] = {}
         self.reset()
 
@@ -240,25 +260,31 @@ class AttentionSelector:
             n_eff[..., None] + self.prior_weight
         )
 
-    def _prior(self, idx: IntArray) -> FloatArray:
-        """The action distribution of the instances ``idx``, cached per index array (the instance sets
-        are cached arrays; the identity check keeps a reused ``id`` from matching another array)."""
+    def _set_actions(self, idx: IntArray) -> tuple[FloatArray, IntArray]:
+        """The action distribution of the instances ``idx`` and their actions, cached per index array
+        (the instance sets are cached arrays; the identity check keeps a reused ``id`` from matching
+        another array)."""
         cached = self._priors.get(id(idx))
         if cached is None or cached[0] is not idx:
-            prior = np.bincount(self.model.actions[idx], minlength=self.model.n_actions) / len(idx)
-            cached = self._priors[id(idx)] = (idx, prior)
-        return cached[1]
+            actions = self.model.actions[idx]
+            prior = np.bincount(actions, minlength=self.model.n_actions) / len(idx)
+            cached = self._priors[id(idx)] = (idx, prior, actions)
+        return cached[1], cached[2]
+
+    def _prior(self, idx: IntArray) -> FloatArray:
+        """The action distribution of the instances ``idx`` (cached, :meth:`_set_actions`)."""
+        return self._set_actions(idx)[0]
 
     def _posterior_raw(self, raw_idx: FloatArray, idx: IntArray, n_observed: int) -> FloatArray:
         """``P_C(a | S_o)`` from the raw log kernel of the observed substates on ``idx``."""
-        prior = self._prior(idx)
+        prior, actions = self._set_actions(idx)
         if n_observed == 0:
             return prior
-        w = np.exp((raw_idx - raw_idx.max()) / self._joint_scale(n_observed) ** 2)  # relative to the nearest
-        sw = w.sum()
+        w = np.exp((raw_idx - raw_idx.max()) * (1.0 / self._joint_scale(n_observed) ** 2))  # nearest: 1
+        sw = float(w.sum())
         n_eff = sw * sw / float(np.dot(w, w))
-        counts = np.bincount(self.model.actions[idx], weights=w, minlength=self.model.n_actions)
-        return self._tempered(counts, np.asarray(sw), np.asarray(n_eff), prior)
+        counts = np.bincount(actions, weights=w, minlength=self.model.n_actions)
+        return (counts * (n_eff / sw) + self.prior_weight * prior) / (n_eff + self.prior_weight)
 
     def posterior(self, observed: dict[int, FloatArray], idx: IntArray) -> FloatArray:
         """``P_C(a | S_o)`` on the instances ``idx`` (module docstring), shape (n_actions,)."""
@@ -273,18 +299,22 @@ class AttentionSelector:
 
     def choose_instances(self) -> IntArray | None:
         """``C_U`` from the last ``h`` observed substates; ``None`` means all of ``U``."""
+        return self._choose()[0]
+
+    def _choose(self) -> tuple[IntArray | None, tuple[int, ...]]:
+        """``C_U`` (``None``: all of ``U``) and its key, its sorted subsets (``(-1,)``: ``U``)."""
         m = self.model
         if not self._support:
-            return None
+            return None, (-1,)
         counts = np.sum(np.array(self._support), axis=0)
         chosen = counts > self.count_threshold
         chosen[np.minimum(np.flatnonzero(chosen) + 1, m.n_subsets - 1)] = True  # and the temporal neighbour
         if not chosen.any() or chosen.all():
-            return None
+            return None, (-1,)
         key = tuple(np.flatnonzero(chosen).tolist())
         if key not in self._instance_sets:
             self._instance_sets[key] = np.flatnonzero(chosen[m.subsets])
-        return self._instance_sets[key]
+        return self._instance_sets[key], key
 
     def expected_entropies(
         self, observed: dict[int, FloatArray], idx: IntArray, candidates: Sequence[int]
@@ -305,7 +335,6 @@ class AttentionSelector:
         (weighted by ``w_v``); for each, the posterior is voted by the ``n_voters`` instances of largest
         weight (``v`` itself left out) with weights ``w_u K_c(s^u - s^v)``; ``widen`` multiplies both
         numbers (the once-per-``C_U`` ranking)."""
-        m = self.model
         scale2 = self._joint_scale(n_observed + 1) ** 2
         n_vote = min(self.n_voters * widen, len(idx))
         t = min(self.n_expect * widen, n_vote)
@@ -321,24 +350,36 @@ class AttentionSelector:
             voters = np.random.default_rng(len(idx)).permutation(len(idx))[:n_vote]
             w = np.ones(n_vote)
         sub = idx[voters]  # the outcomes are the first t (largest weight)
-        S = np.stack([m.states[c][sub] for c in candidates])  # (C, M, d)
-        # log of the joint weight w_u K_c(s^u - s^v) of voter u for outcome v
+        if self._stacked is not None:
+            cand = np.asarray(candidates)[:, None]
+            S, sq = self._stacked[cand, sub], self._stacked_sq[cand, sub]  # (C, M, d), (C, M)
+        else:
+            S = np.stack([self._scaled[c][sub] for c in candidates])
+            sq = np.stack([self._scaled_sq[c][sub] for c in candidates])
+        # log K_c(s^u - s^v) = -|s^u - s^v|^2 / 2 (c h)^2 of voter u for outcome v, in bandwidth units
         G = S[:, :t] @ S.transpose(0, 2, 1)  # (C, T, M)
-        sq = np.einsum("cmd,cmd->cm", S, S)
         G *= 2.0
         G -= sq[:, :t, None]
         G -= sq[:, None, :]
-        np.minimum(G, 0.0, out=G)  # -|s^u - s^v|^2
-        G *= (0.5 / (m.bandwidths[list(candidates)] ** 2 * scale2))[:, None, None]
-        G += np.log(np.maximum(w, 1e-300))[None, None, :]
+        np.minimum(G, 0.0, out=G)
+        G *= 0.5 / scale2
         joint = np.exp(G, out=G)
-        joint[:, np.arange(t), np.arange(t)] = 0.0  # leave-one-out: s^v does not vote for itself
-        sw = joint.sum(axis=2)
+        joint *= w * self._loo_mask(t, n_vote)  # w_u K_c, and s^v does not vote for itself
+        sw = np.maximum(joint.sum(axis=2), 1e-300)
         n_eff = sw * sw / np.maximum(np.einsum("ctm,ctm->ct", joint, joint), 1e-300)
-        p = self._tempered(joint @ self._onehot[sub], np.maximum(sw, 1e-300), n_eff, self._prior(idx))
+        p = self._tempered(joint @ self._onehot[sub], sw, n_eff, self._prior(idx))  # (C, T, A)
         h = -np.sum(p * np.log(np.maximum(p, _EPS)), axis=2)  # (C, T)
-        self._last_change = (np.argmax(p, axis=2) != self._current_action) @ w[:t] / w[:t].sum()
-        return (h @ w[:t]) / w[:t].sum()
+        wt = w[:t] / w[:t].sum()
+        if self.change_threshold > 0:
+            self._last_change = (np.argmax(p, axis=2) != self._current_action) @ wt
+        return h @ wt
+
+    def _loo_mask(self, t: int, m: int) -> FloatArray:
+        """``(t, m)`` ones with zeros on the diagonal (leave-one-out), cached."""
+        mask = self._loo_masks.get((t, m))
+        if mask is None:
+            mask = self._loo_masks[(t, m)] = 1.0 - np.eye(t, m)
+        return mask
 
     # ----------------------------------------------------------------- loop
     def step(self, image: NDArray[np.uint8]) -> StepResult:
@@ -382,16 +423,17 @@ class AttentionSelector:
 
     def _select_step(self, substate: Callable[[int], FloatArray], seconds: dict[int, float], t0: float):
         m = self.model
-        chosen = self.choose_instances()
+        chosen, key = self._choose()
         idx = self._all if chosen is None else chosen
-        key = (-1,) if chosen is None else tuple(np.unique(m.subsets[idx]).tolist())
         raw = np.zeros(len(self._all))  # raw log kernel of the observed substates, every instance
         observed: list[int] = []
         order: list[int] = []
         p = self._posterior_raw(raw[idx], idx, 0)
         entropies = [entropy(p)]
+        budget = m.n_extractors if self.max_extractors is None else self.max_extractors
         while entropies[-1] >= self.entropy_threshold:
-            remaining = [i for i in range(m.n_extractors) if i not in observed]
+            pool = range(m.n_extractors) if len(order) < budget else order  # only those computed
+            remaining = [i for i in pool if i not in observed]
             if not remaining:
                 if len(idx) == len(self._all):
                     break
@@ -402,9 +444,9 @@ class AttentionSelector:
                 continue
             self._current_action = int(np.argmax(p))
             self._best_change = 1.0
-            if len(order) == m.n_extractors:
-                # every extractor has been run: on C_U = U they are taken in the order of their
-                # ranking on U (no expectation needed, each costs nothing more to observe)
+            if len(order) >= budget:
+                # every extractor (or the budget) has been run: on C_U = U they are taken in the order
+                # of their ranking on U (no expectation needed, each costs nothing more to observe)
                 if key not in self._ranking:
                     self._ranking[key] = self._local_ranking(idx)
                 ranking = self._ranking[key]
@@ -447,7 +489,8 @@ class AttentionSelector:
         short = sorted(remaining, key=lambda i: local[i])[: self.shortlist]
         expected = self._expected_raw(raw_idx, idx, len(observed), short)
         j = int(np.argmin(expected))
-        self._best_change = float(np.max(self._last_change))
+        if self.change_threshold > 0:
+            self._best_change = float(np.max(self._last_change))
         return short[j], float(expected[j])
 
     def _result(self, p, selected, entropies, n_instances, used_all, seconds, t0) -> StepResult:

@@ -86,7 +86,9 @@ class AttendSettings:
     entropy_threshold: float = 0.6
     prior_weight: float = 2.0
     history: int = 5
-    count_threshold: int = 2
+    count_threshold: int = 0
+    shortlist: int = 10
+    max_extractors: int | None = None
     support_radius: float = 2.0
     gain_threshold: float = 0.0
     change_threshold: float = 0.0
@@ -327,6 +329,8 @@ def _selector(model: AttentionModel, settings: AttendSettings, mode: str, **kw) 
         prior_weight=settings.prior_weight,
         history=settings.history,
         count_threshold=settings.count_threshold,
+        shortlist=settings.shortlist,
+        max_extractors=settings.max_extractors,
         support_radius=settings.support_radius,
         gain_threshold=kw.pop("gain_threshold", settings.gain_threshold),
         change_threshold=kw.pop("change_threshold", settings.change_threshold),
