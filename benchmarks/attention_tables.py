@@ -1,9 +1,10 @@
 """The README's attention tables from two ``visnav attend eval`` run folders (tune and test seeds).
 
 Run: ``python benchmarks/attention_tables.py --tune runs/attend-tune/metrics.json --test
-runs/attend-eval/metrics.json``; prints the pooled table and the per-task table in Markdown, ``-`` where a
-method was not run on those seeds. Time / all is a method's time per step over that of ``all`` in the
-same run.
+runs/attend-eval/metrics.json [--test-seeds 3,4,5]``; prints the pooled table and the per-task table in
+Markdown, ``-`` where a method was not run on those seeds. Time / all is a method's time per step over
+that of ``all`` in the same run. ``--test-seeds`` pools only those seeds' units of the test run (from its
+``units/`` folder) and prints the issue's claims for them.
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+
+from visnav.pipelines.attend import AttendSettings, pool_units
 
 POOLED = (
     "select",
@@ -44,12 +47,33 @@ def _cells(methods: dict, name: str, *, per_seed: bool = False, ms: bool = True)
     return out
 
 
+def _repool(metrics_path: Path, metrics: dict, seeds: set[int]) -> dict:
+    """The test run's metrics re-pooled over the units of ``seeds`` only."""
+    settings = metrics["settings"]
+    units = [
+        json.loads(p.read_text(encoding="utf-8"))
+        for p in sorted((metrics_path.parent / "units").glob("*.json"))
+    ]
+    units = [u for u in units if int(u["seed"]) in seeds]
+    if not units:
+        raise SystemExit(f"no units of seeds {sorted(seeds)} in {metrics_path.parent / 'units'}")
+    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in settings.items()}
+    return pool_units(units, AttendSettings(**fields))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tune", type=Path, required=True)
     ap.add_argument("--test", type=Path, required=True)
+    ap.add_argument("--test-seeds", default="", help="comma list: pool only these seeds of the test run")
     args = ap.parse_args()
     tune, test = (json.loads(p.read_text(encoding="utf-8")) for p in (args.tune, args.test))
+    if args.test_seeds:
+        test = _repool(args.test, test, {int(s) for s in args.test_seeds.split(",")})
+        keys = ("success_rate", "success_rate_all_extractors", "success_rate_random", "success_rate_single")
+        keys += ("mean_extractors_per_step", "time_ratio_select_over_all")
+        print(f"test seeds {args.test_seeds}: " + " ".join(f"{k}={test[k]:.4f}" for k in keys))
+        print(json.dumps(test["claims"], indent=1))
     print(
         "| method | tune: success [95% CI] | tune: extractors / step | tune: ms / step | tune: time / all "
         "| test: success [95% CI] | test: extractors / step | test: ms / step | test: time / all |"

@@ -7,8 +7,18 @@ and time per step relative to all extractors, and the rule's choice: the configu
 time per step whose success is within ``--margin`` (default 0.03) of all extractors' on the tune
 seeds (if none, the one of highest success).
 
+With ``--variants`` it compares selector options instead of the threshold grid: each variant is a
+``;``-separated list of ``key=value`` (``visnav.pipelines.attend.VARIANT_OPTIONS``), variants separated
+by ``|``, each run as the method ``select[...]`` beside ``select``, ``all``, ``single`` and ``random``, and
+the same rule picks among them. The constants of 2026-12-21 (``docs/evaluation.md``) came from
+
+    --seeds 100,101,102,103 --runs 20 --variants "count_threshold=0;shortlist=10|count_threshold=1000|
+    count_threshold=0;shortlist=10;max_extractors=5|..."
+
+(written there in full).
+
 Run: ``nice -n 5 .venv/bin/python benchmarks/attention_tune.py [--seeds 100,101] [--runs 12]
-[--workers 2] [--out runs/attend-tune]``; it writes the run folder of ``visnav attend eval``.
+[--workers 2] [--variants V] [--out runs/attend-tune]``; it writes the run folder of ``visnav attend eval``.
 """
 
 from __future__ import annotations
@@ -18,7 +28,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from visnav.eval import Report
-from visnav.pipelines.attend import AttendSettings, evaluate_tasks
+from visnav.pipelines.attend import AttendSettings, evaluate_tasks, parse_methods
 from visnav.sim.attention_worlds import TASKS
 
 
@@ -30,18 +40,24 @@ def main() -> None:
     ap.add_argument("--margin", type=float, default=0.03)
     ap.add_argument("--thresholds", default="0.45,0.6,0.8,1.0")
     ap.add_argument("--gains", default="0.05,0.1")
+    ap.add_argument("--variants", default="", help="selector options, e.g. 'shortlist=4|history=3'")
     ap.add_argument("--out", type=Path, default=Path("runs/attend-tune"))
     args = ap.parse_args()
-    thresholds = tuple(float(v) for v in args.thresholds.split(","))
-    gains = tuple(float(v) for v in args.gains.split(","))
-    settings = replace(
-        AttendSettings(),
-        n_runs=args.runs,
-        sweep_thresholds=thresholds,
-        sweep_gains=gains,
-        random_sizes=(1, 2, 3),
-        greedy_sizes=(2, 3),
-    )
+    if args.variants:
+        variants = ",".join(f"select[{v.strip()}]" for v in args.variants.split("|") if v.strip())
+        methods = parse_methods("select,all,single,random," + variants)
+        settings = replace(AttendSettings(), n_runs=args.runs, methods=methods, joint=False)
+    else:
+        thresholds = tuple(float(v) for v in args.thresholds.split(","))
+        gains = tuple(float(v) for v in args.gains.split(","))
+        settings = replace(
+            AttendSettings(),
+            n_runs=args.runs,
+            sweep_thresholds=thresholds,
+            sweep_gains=gains,
+            random_sizes=(1, 2, 3),
+            greedy_sizes=(2, 3),
+        )
     args.out.mkdir(parents=True, exist_ok=True)
     seeds = [int(s) for s in args.seeds.split(",")]
     report = Report("attention tune")
@@ -61,7 +77,9 @@ def main() -> None:
             f"time_ratio={ratio:.3f} {tasks}"
         )
     for name in ("all", "random", "single", "greedy", "logreg", "all-joint", "select-joint"):
-        v = metrics["methods"][name]
+        v = metrics["methods"].get(name)
+        if v is None:
+            continue
         print(f"{name:18s} success={v['success_rate']:.3f} extractors={v['mean_extractors_per_step']:.2f}")
     ok = [r for r in rows if r[1] >= all_["success_rate"] - args.margin]
     choice = min(ok, key=lambda r: r[3]) if ok else max(rows, key=lambda r: r[1])

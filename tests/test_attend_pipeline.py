@@ -3,13 +3,21 @@
 from __future__ import annotations
 
 from dataclasses import replace
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from scipy.stats import binomtest
 
 from visnav.errors import ConfigError
-from visnav.pipelines.attend import AttendSettings, parse_methods, parse_tasks, pool_units, run_choices
+from visnav.pipelines.attend import (
+    AttendSettings,
+    parse_methods,
+    parse_tasks,
+    parse_variant,
+    pool_units,
+    run_choices,
+)
 from visnav.sim.attention_worlds import TASKS
 
 SETTINGS = replace(
@@ -97,8 +105,23 @@ def test_run_design_and_task_names():
     for bad in ("select@", "random-x", "select@-1", "fly"):
         with pytest.raises(ConfigError, match="--methods"):
             parse_methods(bad)
-    names = SETTINGS.method_names()
-    assert names[0] == "select" and "select@0.9" in names and "random-1" in names and "greedy-2" in names
+    variant = "select[count_threshold=2;shortlist=4;gain_threshold=0.01]"
+    assert parse_methods(variant)[-1] == variant
+    assert parse_variant(variant) == {"count_threshold": 2, "shortlist": 4, "gain_threshold": 0.01}
+    for bad in ("select[fly=1]", "select[shortlist=0.5]", "select[shortlist]", "select[shortlist=4"):
+        with pytest.raises(ConfigError, match="--methods"):
+            parse_methods(bad)
+
+
+def test_a_variant_method_is_the_selector_with_those_options(monkeypatch):
+    import visnav.pipelines.attend as attend
+
+    model = SimpleNamespace(n_extractors=10)
+    trained = SimpleNamespace(model=model, greedy_order=[0], validation={"select_mean_extractors": 1.0})
+    seen = {}
+    monkeypatch.setattr(attend, "_selector", lambda m, settings, mode, **kw: seen.update(kw, mode=mode))
+    attend._policy(trained, AttendSettings(), "select[shortlist=4;max_extractors=5]")
+    assert seen == {"shortlist": 4, "max_extractors": 5, "mode": "select"}
 
 
 def test_shared_renders_change_nothing():

@@ -282,6 +282,9 @@ def test_joint_mapping_model_and_baselines(learnt):
     # the joint fit changed the mapping matrices, each still maps to n_components
     assert any(not np.allclose(a, b) for a, b in zip(independent.components, joint.components, strict=True))
     assert all(c.shape[1] == 2 for c in joint.components)
+    # the independent model is the same whether or not the joint one is fitted beside it
+    alone = learner.fit_data(data, "independent")
+    assert all(np.array_equal(a, b) for a, b in zip(alone.components, independent.components, strict=True))
     images, actions = _synthetic_episode(np.random.default_rng(13), n=40)
     val = [f.transform(images) for f in learner.extractors]
     order, scores = greedy_subsets(independent, val, actions, 2)

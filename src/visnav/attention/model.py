@@ -297,13 +297,11 @@ class AttentionLearner:
         ).fit(data.features, data.actions)
 
     def fit_both(self, data: TrainingData) -> tuple[AttentionModel, AttentionModel]:
-        """The independent and the joint model from the same features (the joint one starts from
-        the independent fits on its sample)."""
+        """The independent and the joint model from the same features. The independent one is
+        :meth:`fit_data`'s (the joint fit starts from independent fits of its own, on its one
+        sample), so a run's independent model does not depend on whether the joint one is fitted too."""
         joint = self._joint_fit(data)
-        ind = joint.independent_
-        independent = self._assemble(
-            data, [f.mean_ for f in ind], [f.components_ for f in ind], "independent"
-        )
+        independent = self.fit_data(data, "independent")
         return independent, self._assemble(data, joint.means_, joint.components_, "joint")
 
     def _assemble(

@@ -153,14 +153,54 @@ class AttendSettings:
 
 _METHOD_PATTERNS = ("select@", "random-", "greedy-")
 
+#: Selector options that a ``select[key=value;...]`` method sets (the experiment's others stay).
+VARIANT_OPTIONS: dict[str, type] = {
+    "entropy_threshold": float,
+    "gain_threshold": float,
+    "change_threshold": float,
+    "count_threshold": int,
+    "history": int,
+    "support_radius": float,
+    "prior_weight": float,
+    "shortlist": int,
+    "max_extractors": int,
+    "n_expect": int,
+    "n_voters": int,
+}
+
+
+def parse_variant(name: str) -> dict[str, float | int]:
+    """The selector options of a method ``select[key=value;key=value]`` (:data:`VARIANT_OPTIONS`)."""
+    if not (name.startswith("select[") and name.endswith("]")):
+        raise ConfigError(f"--methods: {name!r} is not of the form select[key=value;...]")
+    out: dict[str, float | int] = {}
+    for part in name[len("select[") : -1].split(";"):
+        key, sep, value = (t.strip() for t in part.partition("="))
+        if not sep or key not in VARIANT_OPTIONS:
+            raise ConfigError(
+                f"--methods: {name!r}: {part!r} must be key=value with a key among "
+                + ", ".join(VARIANT_OPTIONS)
+            )
+        try:
+            out[key] = VARIANT_OPTIONS[key](value)
+        except ValueError:
+            raise ConfigError(
+                f"--methods: {name!r}: {key} must be {VARIANT_OPTIONS[key].__name__}, got {value!r}"
+            ) from None
+    return out
+
 
 def parse_methods(text: str) -> tuple[str, ...]:
     """A comma list of methods (``select``, ``select@H``, ``select-joint``, ``all``, ``all-joint``,
-    ``single``, ``greedy``, ``greedy-K``, ``random``, ``random-K``, ``logreg``); ``select``, ``all``,
-    ``single`` and ``random`` are always run (the claims), ``select`` first."""
+    ``single``, ``greedy``, ``greedy-K``, ``random``, ``random-K``, ``logreg``, and
+    ``select[key=value;...]``: the selector with some options changed, :func:`parse_variant`);
+    ``select``, ``all``, ``single`` and ``random`` are always run (the claims), ``select`` first."""
     names = [t.strip() for t in text.split(",") if t.strip()]
     for name in names:
         if name in CORE_METHODS:
+            continue
+        if name.startswith("select["):
+            parse_variant(name)
             continue
         head = next((p for p in _METHOD_PATTERNS if name.startswith(p)), None)
         try:
@@ -170,7 +210,7 @@ def parse_methods(text: str) -> tuple[str, ...]:
         if not ok:
             raise ConfigError(
                 f"--methods: unknown method {name!r} (known: {', '.join(CORE_METHODS)}, select@H, "
-                "random-K, greedy-K)"
+                "random-K, greedy-K, select[key=value;...])"
             )
     out = ["select"] + [n for n in ("all", "single", "random") if n not in names]
     return tuple(out + [n for n in names if n not in out])
@@ -322,20 +362,19 @@ def _replay(selector: AttentionSelector, episodes: list[Episode]) -> tuple[float
 
 
 def _selector(model: AttentionModel, settings: AttendSettings, mode: str, **kw) -> AttentionSelector:
-    return AttentionSelector(
-        model,
-        mode=mode,
-        entropy_threshold=kw.pop("entropy_threshold", settings.entropy_threshold),
-        prior_weight=settings.prior_weight,
-        history=settings.history,
-        count_threshold=settings.count_threshold,
-        shortlist=settings.shortlist,
-        max_extractors=settings.max_extractors,
-        support_radius=settings.support_radius,
-        gain_threshold=kw.pop("gain_threshold", settings.gain_threshold),
-        change_threshold=kw.pop("change_threshold", settings.change_threshold),
-        **kw,
-    )
+    """The selector of ``settings``; keyword arguments override its options."""
+    options: dict[str, Any] = {
+        "entropy_threshold": settings.entropy_threshold,
+        "prior_weight": settings.prior_weight,
+        "history": settings.history,
+        "count_threshold": settings.count_threshold,
+        "shortlist": settings.shortlist,
+        "max_extractors": settings.max_extractors,
+        "support_radius": settings.support_radius,
+        "gain_threshold": settings.gain_threshold,
+        "change_threshold": settings.change_threshold,
+    }
+    return AttentionSelector(model, mode=mode, **(options | kw))
 
 
 # ------------------------------------------------------------------------------------------ closed loop
@@ -352,6 +391,8 @@ def _policy(trained: TrainedTask, settings: AttendSettings, name: str):
     greedy_k = int(np.clip(round(trained.validation["select_mean_extractors"]), 1, len(trained.greedy_order)))
     if name == "select":
         return _selector(m, settings, "select")
+    if name.startswith("select["):
+        return _selector(m, settings, "select", **parse_variant(name))
     if name.startswith("select@"):
         h, _, g = name.split("@")[1].partition("g")
         gain = float(g) if g else settings.gain_threshold
