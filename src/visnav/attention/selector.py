@@ -284,6 +284,7 @@ class AttentionSelector:
         sw = float(w.sum())
         n_eff = sw * sw / float(np.dot(w, w))
         counts = np.bincount(actions, weights=w, minlength=self.model.n_actions)
+        # _tempered for one row, written out: this runs several times per step
         return (counts * (n_eff / sw) + self.prior_weight * prior) / (n_eff + self.prior_weight)
 
     def posterior(self, observed: dict[int, FloatArray], idx: IntArray) -> FloatArray:

@@ -51,7 +51,8 @@ MethodsOption = Annotated[
     typer.Option(
         "--methods",
         help="Comma list of methods to run (default: every method and the figure's sweeps); select, all, "
-        "single and random are always run. E.g. select,select@0.8,select@1,all,single,random,greedy,logreg.",
+        "single and random are always run. E.g. select,select@0.8,select@1,all,single,random,greedy,logreg; "
+        "select[key=value;...] is the selector with options changed, e.g. select[max_extractors=5].",
     ),
 ]
 MappingOption = Annotated[
