@@ -282,9 +282,6 @@ def test_joint_mapping_model_and_baselines(learnt):
     # the joint fit changed the mapping matrices, each still maps to n_components
     assert any(not np.allclose(a, b) for a, b in zip(independent.components, joint.components, strict=True))
     assert all(c.shape[1] == 2 for c in joint.components)
-    # the independent model is the same whether or not the joint one is fitted beside it
-    alone = learner.fit_data(data, "independent")
-    assert all(np.array_equal(a, b) for a, b in zip(alone.components, independent.components, strict=True))
     images, actions = _synthetic_episode(np.random.default_rng(13), n=40)
     val = [f.transform(images) for f in learner.extractors]
     order, scores = greedy_subsets(independent, val, actions, 2)
@@ -296,6 +293,19 @@ def test_joint_mapping_model_and_baselines(learnt):
     assert logistic.score(val, actions) >= 0.9
     st = logistic.step(images[0])
     assert st.selected == (0, 1, 2) and len(st.extractor_s) == 3 and st.action == actions[0]
+
+
+def test_the_independent_model_does_not_depend_on_the_joint_fit(learnt):
+    """With fewer samples than instances (each fit draws its own), fit_both's independent model is
+    fit_data's, whether or not the joint matrices are fitted beside it."""
+    learner, data, _, _ = learnt
+    sampled = AttentionLearner(
+        _bank(), n_actions=4, n_components=2, max_samples=60, max_iter=15, joint_iter=5
+    )
+    assert len(data.actions) > 60
+    independent, _ = sampled.fit_both(data)
+    alone = sampled.fit_data(data, "independent")
+    assert all(np.array_equal(a, b) for a, b in zip(alone.components, independent.components, strict=True))
 
 
 def test_corridor_expert_and_closed_loop():
