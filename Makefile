@@ -55,7 +55,9 @@ evaluate: $(STAMP)
 	for c in karlsruhe_kitti_2011_09_26_drive_0005 milan_bicocca singapore_nus_kentridge; do $(BIN)/python benchmarks/global_start_replay.py --map $${VISNAV_DATA:-../shared/datasets}/osm/$$c.osm --seed 1 --starts 50 --jobs 2 --quiet --pf '{}' && $(BIN)/python benchmarks/global_start_replay.py --map $${VISNAV_DATA:-../shared/datasets}/osm/$$c.osm --seed 1 --starts 50 --jobs 2 --quiet --pf '{"street_off_share": null, "sky_miss_share": null}' --ekf '{"corner_max_position_std_m": null}' || exit 1; done
 	$(BIN)/visnav teach elevator --trials 50 --seed 7 --jobs 2 --out runs/teach-trials-seed7 --overwrite
 	$(BIN)/python benchmarks/detection.py --split valid --skip-voc --skip-sim
-	$(BIN)/visnav attend eval --task all --seed 0 --seeds 3 --runs 20 --workers 2 --methods select,select@0.8,select@1,all,single,random,greedy,logreg --out runs/attend-eval --overwrite
+	$(BIN)/visnav attend eval --task all --seed 0 --seeds 6 --runs 20 --workers 2 --methods select,select@0.8,select@1,all,single,random,greedy,logreg --out runs/attend-eval --overwrite
+	$(BIN)/visnav attend eval --task all --seed 100 --seeds 4 --runs 20 --workers 2 --methods select,select@0.8,select@1,all,single,random,greedy,logreg --out runs/attend-tune --overwrite
+	$(BIN)/python benchmarks/attention_tables.py --tune runs/attend-tune/metrics.json --test runs/attend-eval/metrics.json --test-seeds 3,4,5
 	$(BIN)/python benchmarks/attention_sklearn.py
 	$(BIN)/python benchmarks/recognition_user_photos.py
 
