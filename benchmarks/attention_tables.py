@@ -57,8 +57,7 @@ def _repool(metrics_path: Path, metrics: dict, seeds: set[int]) -> dict:
     units = [u for u in units if int(u["seed"]) in seeds]
     if not units:
         raise SystemExit(f"no units of seeds {sorted(seeds)} in {metrics_path.parent / 'units'}")
-    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in settings.items()}
-    return pool_units(units, AttendSettings(**fields))
+    return pool_units(units, AttendSettings.from_dict(settings))
 
 
 def main() -> None:

@@ -33,16 +33,14 @@ from visnav.pipelines.city import (
 )
 from visnav.pipelines.runner import run_many
 
-MAX_FRAMES, TRACK_FRAMES = GLOBAL_MAX_FRAMES, GLOBAL_TRACK_FRAMES
-
 
 def record_start(task: dict) -> dict:
     """Every frame of one global start, drawn as ``visnav.pipelines.city.global_task`` draws them."""
     _, city, rig = _city_from_task(task)
     rng = np.random.default_rng([task["seed"], 2, task["k"]])
-    start_frame = global_start_frame(rng, len(city.frame_steps), task["max_frames"], TRACK_FRAMES)
+    start_frame = global_start_frame(rng, len(city.frame_steps), task["max_frames"], GLOBAL_TRACK_FRAMES)
     r_off, r_pf, r_img = rng.spawn(3)
-    n_frames = task["max_frames"] + TRACK_FRAMES
+    n_frames = task["max_frames"] + GLOBAL_TRACK_FRAMES
     start = global_start_frames(city, rig, start_frame, r_off, r_img, n_frames=n_frames)
     return {**start, "steps": list(start["steps"]), "pf_rng_state": r_pf.bit_generator.state, "task": task}
 
@@ -66,7 +64,7 @@ def replay_task(task: dict) -> tuple[int, GlobalRun]:
         {**rec, "steps": iter(rec["steps"])},
         n_particles=task["particles"],
         max_frames=task["max_frames"],
-        track_frames=TRACK_FRAMES,
+        track_frames=GLOBAL_TRACK_FRAMES,
         pf_options=task["pf"],
         ekf_options=task["ekf"],
     )
@@ -87,7 +85,7 @@ def main() -> None:
     )
     parser.add_argument("--ekf", default="{}", help="options of the EKF handed over to, as JSON")
     parser.add_argument(
-        "--max-frames", type=int, default=MAX_FRAMES, help="frames the particles may take to converge"
+        "--max-frames", type=int, default=GLOBAL_MAX_FRAMES, help="frames the particles may take to converge"
     )
     parser.add_argument("--quiet", action="store_true", help="the summary line of each setting only")
     parser.add_argument("--cache", type=Path, default=Path("runs/global-start-cache"))

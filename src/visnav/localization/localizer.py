@@ -343,9 +343,7 @@ class RoughMapLocalizer:
         """
         cam = self.camera
         if hypotheses is None:
-            hypotheses = bool(
-                np.sqrt(np.linalg.eigvalsh(self.pose_cov[:2, :2]).max()) > self.hypothesis_std_m
-            )
+            hypotheses = self.position_std_m() > self.hypothesis_std_m
         cands = [self._wall_candidates(obs, self.visible_walls(self.pose)) for obs in walls]
         if not hypotheses or not walls:
             return self._match_update("wall", len(walls), cands)
@@ -492,7 +490,7 @@ class RoughMapLocalizer:
         return out
 
     def _spread_m(self) -> float:
-        return float(3.0 * np.sqrt(np.linalg.eigvalsh(self.pose_cov[:2, :2]).max()) + 1.0)
+        return 3.0 * self.position_std_m() + 1.0
 
     def frame_candidates(
         self, walls: Sequence[Any], vps: Sequence[Any], corners: Sequence[Any]

@@ -104,6 +104,11 @@ class AttendSettings:
     methods: tuple[str, ...] | None = None
 
     @classmethod
+    def from_dict(cls, fields: dict[str, Any]) -> AttendSettings:
+        """The settings of :func:`dataclasses.asdict` (or of a ``metrics.json``), lists back to tuples."""
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()})
+
+    @classmethod
     def small(cls) -> AttendSettings:
         """A quick run: few episodes, a small bank, the claim's methods only, few runs."""
         return cls(
@@ -459,9 +464,7 @@ def evaluate_unit(job: dict[str, Any]) -> dict[str, Any]:
     import cv2
     from threadpoolctl import threadpool_limits
 
-    settings = AttendSettings(
-        **{k: tuple(v) if isinstance(v, list) else v for k, v in job["settings"].items()}
-    )
+    settings = AttendSettings.from_dict(job["settings"])
     spec, seed = task_spec(job["task"]), int(job["seed"])
     cv_threads = cv2.getNumThreads()
     cv2.setNumThreads(1)  # one thread each: the per-step times compare like with like
