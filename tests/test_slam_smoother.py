@@ -392,6 +392,70 @@ def test_fixed_lag_equals_batch_when_it_converges_before_marginalising():
     assert lag.graph_.n_active - lag.graph_.n_first <= np.count_nonzero(t >= t[-1] - 16.0)
 
 
+def test_gauge_basis_is_the_tangent_of_moving_the_whole_map(rng):
+    """Columns of ``_gauge_basis``: the derivatives of the pose and of the inverse-depth landmarks (fixed
+    centres) when the whole map is shifted along x, along y, and turned about the origin."""
+    pose = np.array([1.5, -2.0, 0.7])
+    centres = rng.uniform(-3, 3, (4, 2))
+    lms = np.column_stack([rng.uniform(-np.pi, np.pi, 4), rng.uniform(0.1, 0.8, 4)])
+    points, _ = inverse_depth_points(centres, lms)
+
+    def moved(x):  # [dx, dy, dtheta] applied to the map -> the variables
+        c, s = np.cos(x[2]), np.sin(x[2])
+        R = np.array([[c, -s], [s, c]])
+        p = R @ pose[:2] + x[:2]
+        q = points @ R.T + x[:2] - centres
+        lm = np.column_stack([np.arctan2(q[:, 1], q[:, 0]), 1.0 / np.hypot(q[:, 0], q[:, 1])])
+        return np.concatenate([p, [pose[2] + x[2]], lm.ravel()])
+
+    N = BearingOnlySmoother._gauge_basis(pose, centres, lms)
+    np.testing.assert_allclose(N, numeric_jacobian(moved, np.zeros(3)), atol=1e-6)
+
+
+def test_transported_prior_holds_only_its_start_information_on_moving_the_map(problem):
+    """After the estimate moves on from where the marginal prior was formed, the re-expanded prior has
+    the same value at the current estimate, and its Jacobian along moves of the whole map at the
+    current estimate equals the original's along those moves at the formation point."""
+    sm = smoother(window_s=10.0)
+    _solve(sm, problem)
+    g = sm.graph_
+    p = g.prior
+    assert p is not None and p.lm.size >= 3
+    g.landmarks[p.lm] += np.array([0.05, 0.02])  # the estimate moves on
+    g.poses[p.node] += np.array([0.1, -0.05, 0.03])
+    x = np.concatenate([g.poses[p.node], g.landmarks[p.lm].ravel()])
+    value = p.J @ (x - p.x_lin) + p.r0
+    n_lin = sm._gauge_basis(p.x_lin[:3], g.lm_centre[p.lm], p.x_lin[3:].reshape(-1, 2))
+    n_cur = sm._gauge_basis(x[:3], g.lm_centre[p.lm], x[3:].reshape(-1, 2))
+    assert np.linalg.norm(p.J @ n_cur - p.J @ n_lin) > 1e-3 * np.linalg.norm(p.J @ n_lin)  # would differ
+    sm._transport_prior(g)
+    q = g.prior
+    np.testing.assert_allclose(q.x_lin, x)
+    np.testing.assert_allclose(q.r0, value, atol=1e-12)
+    np.testing.assert_allclose(q.J @ n_cur, p.J @ n_lin, atol=1e-9 * np.abs(p.J).max())
+    off = smoother(window_s=10.0, gauge_consistent_prior=False)
+    _solve(off, problem)
+    before = off.graph_.prior
+    off._transport_prior(off.graph_)
+    assert off.graph_.prior is before  # switched off: left as formed
+
+
+def test_fixed_lag_stays_within_ten_percent_of_the_batch_on_mrclam_robot_5(require_dataset):
+    """Issue 16 on a real recording: the 180-s fixed lag's final ATE within 10 % of the full batch solve's.
+    With the prior as formed (no re-expansion) it was 1.16x (0.491 against 0.424 m, 2026-12-21): the
+    map turned by a further 1.2 degrees over the run."""
+    from visnav.pipelines.slam_smoother import make_smoother, mrclam_inputs, mrclam_smoother_settings
+
+    odo, meas, start, truth, _ = mrclam_inputs(require_dataset("MRCLAM_Dataset6"), 5)
+    errors = {}
+    for label, kw in (("lag", {}), ("batch", {"window_s": None})):
+        sm = make_smoother(mrclam_smoother_settings(), **kw)
+        res = sm.run(odo, meas.t_s, meas.subject, meas.bearing_rad, start_pose=start, start_cov=START_COV)
+        est = res.trajectory.slice_time(truth.t_s[0], truth.t_s[-1])
+        errors[label] = ate(truth.interpolate(est.t_s), est, align=False).rmse_m
+    assert errors["lag"] <= 1.1 * errors["batch"], errors  # measured 0.419 against 0.424 m
+
+
 def test_a_landmark_seen_from_one_place_corrects_the_heading():
     """Turning on the spot with a 10 % over-turning odometry, one landmark in view at every turn, never
     from anywhere else: with no baseline it cannot be triangulated, yet its bearings fix the heading."""

@@ -61,13 +61,40 @@ the window, warm-started from the previous solution. With ``window_s`` set, the 
 at the current estimate, ``H = J^T J`` over ``[old poses o, separator s]`` (``s``: the first kept pose
 and every landmark they involve) and the Schur complement ``H_ss - H_so H_oo^-1 H_os`` (with the
 gradient's ``g_s - H_so H_oo^-1 g_o``) becomes a Gaussian prior on ``s`` (a dense factor, linear about
-that estimate: the first-estimate Jacobian of fixed-lag smoothers). Landmarks stay in the state, so the
+that estimate; see below for how it follows the estimate). Landmarks stay in the state, so the
 cost of a re-solve depends on the window and the number of landmarks, not on the length of the run.
 The conditional of the marginalised poses, ``delta_o = -H_oo^-1 (g_o + H_os delta_s)``, is kept, and at
 the end the final estimate of the window is propagated back through these conditionals (as a
 square-root smoother's back-substitution, or iSAM2's Bayes tree, recovers the whole trajectory): every
 keyframe then has its smoothed estimate and marginal covariance, linearised where it left the window.
 ``window_s=None`` keeps every keyframe and re-solves the whole graph (the batch solve, for comparison).
+
+A prior that cannot observe the map's rotation
+----------------------------------------------
+Odometry and bearings are relative: moving the whole map and trajectory (along x, along y, or a
+rotation) changes none of them, and only the start prior fixes where the map lies. The marginal prior
+holds that start information, plus a great deal of information on the map's shape, all linear about
+``x_lin``, where it was formed. Once the estimate has moved on from ``x_lin``, a move of the whole
+map *at the current estimate* is no longer a direction the prior's shape information ignores (the
+rotation's tangent at a landmark depends on where the landmark is, and in inverse depth about a fixed
+centre so does the translation's): the prior then seems to measure the map's rotation, the relative
+factors of the window pull on it through the prior, and over an hour the map turns by a random walk of
+the bearing noise (the inconsistency of fixed-lag smoothers and EKF-SLAM: Huang, Mourikis and
+Roumeliotis, "Observability-based rules for designing consistent EKF SLAM estimators", IJRR 2010;
+Leutenegger et al., OKVIS, IJRR 2015). Measured on a recorded hour of the room (tune data), without the
+remedy below: the fixed lag's heading error stays at the batch's 0.56-0.6 deg for the first 10 minutes,
+then drifts to 0.8 deg; final ATE 1.63x the batch's.
+
+Two remedies are known. First-estimate Jacobians (evaluate every factor on a prior variable at the
+value it had when it first entered the prior; GTSAM's fixed-lag smoothers hold such variables'
+linearisation point) keep the directions consistent but freeze the landmarks' Jacobians where they were
+after ``window_s``: on MRCLAM, where the map after 3 minutes is off by metres, that bent the map (aligned
+ATE 0.14 -> 0.27 m on robot 1). Here, with ``gauge_consistent_prior`` (the default), the prior is
+instead re-expanded about the current estimate before every re-solve and marginalisation,
+``J' = J + J (N_lin - N) N^+`` with ``N``, ``N_lin`` the tangents of moving the whole map at the
+current estimate and at ``x_lin``: ``J' N = J N_lin``, so the prior holds exactly the start information
+on those moves, every factor is linearised at the current estimate, and nothing is frozen (the
+observability constraint of Huang et al.'s OC-EKF, applied to the marginal prior).
 
 The pose of each keyframe right after the first solve that contains it is the online estimate
 (``online_trajectory_``, delay at most ``solve_every_s``), the one before it the strictly causal
@@ -369,6 +396,10 @@ class BearingOnlySmoother:
         others (seen from one place, or head-on) still constrain the poses.
     floor_sigmas : tuple of 3 floats, default=(1e-3, 1e-3, 1e-3)
         Added in quadrature to every between-factor (m, m, rad).
+    gauge_consistent_prior : bool, default=True
+        Re-expand the marginal prior about the current estimate with its information on moving the
+        whole map held at what it was where the prior was formed (module notes, *A prior that cannot
+        observe the map's rotation*). ``False``: the prior stays as formed (linear about ``x_lin``).
 
     Attributes (after :meth:`run`)
     ------------------------------
@@ -406,6 +437,7 @@ class BearingOnlySmoother:
         gate_probability: float | None = 0.999,
         gate_release_after: int = 5,
         floor_sigmas: tuple[float, float, float] = (1e-3, 1e-3, 1e-3),
+        gauge_consistent_prior: bool = True,
     ) -> None:
         self.bearing_sigma_rad = bearing_sigma_rad
         self.motion = motion
@@ -425,6 +457,7 @@ class BearingOnlySmoother:
         self.gate_probability = gate_probability
         self.gate_release_after = gate_release_after
         self.floor_sigmas = floor_sigmas
+        self.gauge_consistent_prior = gauge_consistent_prior
         self._validate()
 
     def _validate(self) -> None:
@@ -919,6 +952,7 @@ class BearingOnlySmoother:
     # ------------------------------------------------------------------------------ inference
     def _optimise(self, g: _Graph, btw: BetweenFactors, iterations: int, *, converge: bool = False) -> None:
         """Levenberg-Marquardt (IRLS for the robust loss) on the window, in place."""
+        self._transport_prior(g)
         rows = self._window_rows(g)
         n = rows.n_pose
         poses, lms = g.poses[g.n_first : g.n_active].copy(), g.landmarks.copy()
@@ -967,6 +1001,7 @@ class BearingOnlySmoother:
         stop = min(stop, g.n_active - 2)
         if stop <= g.n_first:
             return
+        self._transport_prior(g)
         first = g.n_first
         in_block = (g.f_pose >= first) & (g.f_pose < stop)
         bearing = np.flatnonzero(in_block)
@@ -1017,6 +1052,43 @@ class BearingOnlySmoother:
         keep = ~in_block
         g.f_pose, g.f_lm, g.f_z = g.f_pose[keep], g.f_lm[keep], g.f_z[keep]
         g.n_first = stop
+
+    @staticmethod
+    def _gauge_basis(pose: FloatArray, centres: FloatArray, lms: FloatArray) -> FloatArray:
+        """Tangents (3 + 2 L, 3) at ``[pose, landmarks]`` of moving the whole map: along x, along y, and
+        a rotation about the origin; landmarks in inverse depth about their fixed centres."""
+        n = lms.shape[0]
+        N = np.zeros((3 + 2 * n, 3))
+        N[0, 0] = N[1, 1] = N[2, 2] = 1.0
+        N[0, 2], N[1, 2] = -pose[1], pose[0]
+        if n:
+            rho = np.where(np.abs(lms[:, 1]) < 1e-3, 1e-3, lms[:, 1])
+            pts, Jp = inverse_depth_points(centres, np.column_stack([lms[:, 0], rho]))
+            T = np.zeros((n, 2, 3))
+            T[:, 0, 0] = T[:, 1, 1] = 1.0
+            T[:, 0, 2], T[:, 1, 2] = -pts[:, 1], pts[:, 0]
+            N[3:] = np.linalg.solve(Jp, T).reshape(2 * n, 3)
+        return N
+
+    def _transport_prior(self, g: _Graph) -> None:
+        """Re-expand the marginal prior about the current estimate, keeping its information on moving
+        the whole map (module notes, *A prior that cannot observe the map's rotation*).
+
+        The prior ``r(x) = r0 + J (x - x_lin)`` is rewritten about the current ``x`` with
+        ``r0' = r(x)`` and ``J' = J + J (N_lin - N) N^+`` (``N``, ``N_lin``: :meth:`_gauge_basis` at
+        ``x`` and at ``x_lin``), so that ``J' N = J N_lin``: along a move of the whole map the prior
+        holds exactly what it held where it was formed (the start pose's information), and nothing more."""
+        if not self.gauge_consistent_prior or g.prior is None:
+            return
+        p = g.prior
+        x = np.concatenate([g.poses[p.node], g.landmarks[p.lm].ravel()])
+        dx = x - p.x_lin
+        dx[2] = wrap_angle(dx[2])
+        n_lin = self._gauge_basis(p.x_lin[:3], g.lm_centre[p.lm], p.x_lin[3:].reshape(-1, 2))
+        n_cur = self._gauge_basis(x[:3], g.lm_centre[p.lm], x[3:].reshape(-1, 2))
+        r0 = p.J @ dx + p.r0
+        J = p.J + p.J @ (n_lin - n_cur) @ np.linalg.pinv(n_cur)
+        g.prior = _MarginalPrior(p.node, p.lm, x, J, r0)
 
     # ------------------------------------------------------------------------------ covariances
     def _marginals(self, g: _Graph, btw: BetweenFactors) -> tuple[FloatArray, FloatArray]:
