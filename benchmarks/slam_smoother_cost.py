@@ -11,8 +11,10 @@ the whole graph re-solved every ``solve_every_s``). Printed per run:
 * ``ate_m`` of each final estimate and ``ate_ratio_fixed_lag_to_batch`` (the fixed lag's own estimate:
   every keyframe back-substituted from the conditionals kept at marginalisation; no batch pass).
 
-Also ``ate_aligned_*`` (after an SE(2) fit), ``fixed_lag_rms_from_batch_m`` (the RMS position difference
-of the two final estimates) and ``gated_bearings`` (refused by the fixed lag's validation gate).
+``fixed_lag_iterations_per_step_at_10min`` / ``_at_late``: the Levenberg-Marquardt iterations of those
+steps (the work per step; the wall times also carry the load of a shared machine). Also
+``ate_aligned_*`` (after an SE(2) fit), ``fixed_lag_rms_from_batch_m`` (the RMS position difference of
+the two final estimates) and ``gated_bearings`` (refused by the fixed lag's validation gate).
 
 Runs: the living room for ``--laps`` laps (51 laps, about 60 minutes; bearings from geometry, 5 Hz), or
 with ``--room-bag FILE`` a recorded room (``visnav sim record --laps 51 --max-time 3700``: the frames
@@ -47,6 +49,14 @@ def per_keyframe_ms(sm, t_s: float) -> float:
     return float(1e3 * np.median(np.asarray(sm.solve_s_)[sel] / sm.chunk_keyframes_[sel]))
 
 
+def iterations_per_step(sm, t_s: float) -> float:
+    """Mean LM iterations of the online steps ending within +-60 s of ``t_s``: the work per step, which
+    a loaded machine does not change (the wall times above it do)."""
+    t = sm.chunk_t_s_ - sm.chunk_t_s_[0] + sm.solve_every_s
+    sel = np.abs(t - t_s) <= 60.0
+    return float(np.mean(sm.chunk_iterations_[sel])) if np.any(sel) else float("nan")
+
+
 def compare(name: str, odometry, t_s, ids, z, start, truth, make, batch_every_s: float) -> None:
     """Both estimators on one log; ``truth=None`` (a recording without it): the ATE columns give way
     to the fixed lag's RMS position difference from the batch estimate."""
@@ -76,6 +86,8 @@ def compare(name: str, odometry, t_s, ids, z, start, truth, make, batch_every_s:
         f"fixed_lag_ratio_late_to_10min={f60 / f10:.2f} "
         f"batch_per_keyframe_ms_at_10min={b10:.2f} batch_per_keyframe_ms_at_late={b60:.2f} "
         f"batch_ratio_late_to_10min={b60 / b10:.2f} "
+        f"fixed_lag_iterations_per_step_at_10min={iterations_per_step(lag, 600.0):.2f} "
+        f"fixed_lag_iterations_per_step_at_late={iterations_per_step(lag, late):.2f} "
         f"ate_fixed_lag_m={rows['fixed_lag'][1]:.3f} ate_batch_m={rows['batch'][1]:.3f} "
         f"ate_ratio_fixed_lag_to_batch={rows['fixed_lag'][1] / rows['batch'][1]:.3f} "
         f"ate_aligned_fixed_lag_m={rows['fixed_lag'][2]:.3f} ate_aligned_batch_m={rows['batch'][2]:.3f} "

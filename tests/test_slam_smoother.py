@@ -433,6 +433,10 @@ def test_transported_prior_holds_only_its_start_information_on_moving_the_map(pr
     np.testing.assert_allclose(q.x_lin, x)
     np.testing.assert_allclose(q.r0, value, atol=1e-12)
     np.testing.assert_allclose(q.J @ n_cur, p.J @ n_lin, atol=1e-9 * np.abs(p.J).max())
+    H = p.J.T @ p.J  # a change of shape H-orthogonal to the moves of the whole map keeps its information
+    v = np.random.default_rng(0).standard_normal(x.size)
+    v -= n_cur @ np.linalg.solve(n_cur.T @ H @ n_cur, n_cur.T @ H @ v)
+    np.testing.assert_allclose(q.J @ v, p.J @ v, atol=1e-9 * np.linalg.norm(p.J @ v))
     off = smoother(window_s=10.0, gauge_consistent_prior=False)
     _solve(off, problem)
     before = off.graph_.prior
@@ -453,7 +457,7 @@ def test_fixed_lag_stays_within_ten_percent_of_the_batch_on_mrclam_robot_5(requi
         res = sm.run(odo, meas.t_s, meas.subject, meas.bearing_rad, start_pose=start, start_cov=START_COV)
         est = res.trajectory.slice_time(truth.t_s[0], truth.t_s[-1])
         errors[label] = ate(truth.interpolate(est.t_s), est, align=False).rmse_m
-    assert errors["lag"] <= 1.1 * errors["batch"], errors  # measured 0.419 against 0.424 m
+    assert errors["lag"] <= 1.1 * errors["batch"], errors  # measured 0.427 against 0.424 m
 
 
 def test_a_landmark_seen_from_one_place_corrects_the_heading():

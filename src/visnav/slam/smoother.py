@@ -91,10 +91,11 @@ linearisation point) keep the directions consistent but freeze the landmarks' Ja
 after ``window_s``: on MRCLAM, where the map after 3 minutes is off by metres, that bent the map (aligned
 ATE 0.14 -> 0.27 m on robot 1). Here, with ``gauge_consistent_prior`` (the default), the prior is
 instead re-expanded about the current estimate before every re-solve and marginalisation,
-``J' = J + J (N_lin - N) N^+`` with ``N``, ``N_lin`` the tangents of moving the whole map at the
-current estimate and at ``x_lin``: ``J' N = J N_lin``, so the prior holds exactly the start information
-on those moves, every factor is linearised at the current estimate, and nothing is frozen (the
-observability constraint of Huang et al.'s OC-EKF, applied to the marginal prior).
+``J' = J + J (N_lin - N) (N^T H N)^-1 N^T H`` (``H = J^T J``) with ``N``, ``N_lin`` the tangents of
+moving the whole map at the current estimate and at ``x_lin``: ``J' N = J N_lin``, so the prior holds
+exactly the start information on those moves, its information on the map's shape is unchanged, every
+factor is linearised at the current estimate, and nothing is frozen (the observability constraint of
+Huang et al.'s OC-EKF, applied to the marginal prior).
 
 The pose of each keyframe right after the first solve that contains it is the online estimate
 (``online_trajectory_``, delay at most ``solve_every_s``), the one before it the strictly causal
@@ -412,7 +413,8 @@ class BearingOnlySmoother:
     between_ : BetweenFactors, the odometry factors.
     n_nodes_, n_solves_, n_iterations_, n_marginalised_ : int
     solve_s_ : list of float, wall time of each online step (append, re-solve, marginalise).
-    chunk_t_s_ : ndarray, data time at the end of each online step; chunk_keyframes_ : keyframes it added.
+    chunk_t_s_ : ndarray, data time at the end of each online step; chunk_keyframes_ : keyframes it added;
+        chunk_iterations_ : its LM iterations (the work per step, whatever the machine's load).
     final_solve_s_, covariance_s_, backsubstitution_s_ : float
     """
 
@@ -565,6 +567,7 @@ class BearingOnlySmoother:
         self.solve_s_: list[float] = []
         chunk_t: list[float] = []
         chunk_k: list[int] = []
+        chunk_it: list[int] = []
         self.n_iterations_ = 0
         ends = np.append(np.arange(t0 + self.solve_every_s, t_end, self.solve_every_s), t_end)
         obs_done = 0
@@ -580,7 +583,9 @@ class BearingOnlySmoother:
                 g, btw, node_of[obs_done:n_obs], ids[obs_done:n_obs], bearings[obs_done:n_obs], float(t_chunk)
             )
             obs_done = n_obs
+            iterations_before = self.n_iterations_
             self._optimise(g, btw, self.online_iterations, converge=True)
+            chunk_it.append(self.n_iterations_ - iterations_before)
             online[n_recorded : g.n_active] = g.poses[n_recorded : g.n_active]
             chunk_k.append(g.n_active - n_recorded)
             n_recorded = g.n_active
@@ -611,6 +616,7 @@ class BearingOnlySmoother:
         self.n_marginalised_ = int(g.n_first)
         self.chunk_t_s_ = np.asarray(chunk_t)
         self.chunk_keyframes_ = np.asarray(chunk_k, dtype=np.int64)
+        self.chunk_iterations_ = np.asarray(chunk_it, dtype=np.int64)
         self._fill_stats(stats, g)
         landmarks = self._landmark_estimates(g, lm_cov)
         self.n_pending_ = len(g.pending)
@@ -1075,9 +1081,12 @@ class BearingOnlySmoother:
         the whole map (module notes, *A prior that cannot observe the map's rotation*).
 
         The prior ``r(x) = r0 + J (x - x_lin)`` is rewritten about the current ``x`` with
-        ``r0' = r(x)`` and ``J' = J + J (N_lin - N) N^+`` (``N``, ``N_lin``: :meth:`_gauge_basis` at
-        ``x`` and at ``x_lin``), so that ``J' N = J N_lin``: along a move of the whole map the prior
-        holds exactly what it held where it was formed (the start pose's information), and nothing more."""
+        ``r0' = r(x)`` and ``J' = J + J (N_lin - N) (N^T H N)^-1 N^T H`` (``H = J^T J``; ``N``,
+        ``N_lin``: :meth:`_gauge_basis` at ``x`` and at ``x_lin``). Then ``J' N = J N_lin``: along a move
+        of the whole map the prior holds exactly what it held where it was formed (the start pose's
+        information), and ``J' v = J v`` for every change of shape ``v`` that is ``H``-orthogonal to
+        those moves (``N^T H v = 0``), a choice that does not depend on the units of the variables (m,
+        rad, 1/m), where the Euclidean pseudo-inverse ``N^+`` would."""
         if not self.gauge_consistent_prior or g.prior is None:
             return
         p = g.prior
@@ -1087,7 +1096,9 @@ class BearingOnlySmoother:
         n_lin = self._gauge_basis(p.x_lin[:3], g.lm_centre[p.lm], p.x_lin[3:].reshape(-1, 2))
         n_cur = self._gauge_basis(x[:3], g.lm_centre[p.lm], x[3:].reshape(-1, 2))
         r0 = p.J @ dx + p.r0
-        J = p.J + p.J @ (n_lin - n_cur) @ np.linalg.pinv(n_cur)
+        A = n_cur.T @ (p.J.T @ p.J)  # N^T H
+        left_inverse = np.linalg.lstsq(A @ n_cur, A, rcond=None)[0]  # (N^T H N)^-1 N^T H
+        J = p.J + p.J @ (n_lin - n_cur) @ left_inverse
         g.prior = _MarginalPrior(p.node, p.lm, x, J, r0)
 
     # ------------------------------------------------------------------------------ covariances
