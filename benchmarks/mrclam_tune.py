@@ -9,7 +9,8 @@ the test robots 3-5 are only reported. This script runs a grid on robots 1-2 ove
   95 % efficiency points of the two), among the settings that keep the spin-start simulator's maps
   unrotated (the bounds of ``tests/test_slam_spin_start.py``, issue 12's start fix);
 
-ranks every setting by the mean raw ATE over robots 1-2 (after printing the bearings' residuals against
+ranks every setting by the mean raw ATE over robots 1-2 (the defaults stay unless a setting beats them by
+more than ``TIE_M``, 1 cm) (after printing the bearings' residuals against
 the ground truth there, what a measured bearing sigma would be), and then runs the chosen setting and the
 current defaults on robots 3-5 for the report (the test figures do not enter the choice).
 
@@ -32,6 +33,14 @@ EKF_GRID = {
     "iterations": (1, 2, 3, 5),
     "calibration": (False, True),
 }
+#: The settings in use (the grid's point equal to today's defaults) and the margin a challenger needs: a
+#: setting replaces them only with a tune mean lower by more than ``TIE_M`` (the tune robots cannot tell
+#: millimetres apart: a change of method moves single robots by centimetres).
+DEFAULTS = {
+    "ekf": {"bearing_sigma_rad": 0.035, "iterations": 3, "calibration": False},
+    "smoother": {"bearing_sigma_rad": 0.035, "loss": "huber", "loss_scale": 1.345},
+}
+TIE_M = 0.01
 SMOOTHER_GRID = {
     "bearing_sigma_rad": (0.02, 0.035, 0.05),
     "loss": ("huber", "cauchy"),
@@ -131,8 +140,12 @@ def tune_and_report(estimator: str, grid: dict, workers: int) -> None:
     tasks = [{"estimator": estimator, "robot": k, "options": o} for o in settings for k in TUNE]
     print(f"{estimator}: {len(settings)} settings on the tune robots {TUNE}", flush=True)
     ranked = _table(run_many(one_run, tasks, workers=workers), TUNE)
-    best = ranked[0][2]
-    print(f"{estimator}: chosen on robots {TUNE}: {best} (tune mean {ranked[0][0]:.3f})", flush=True)
+    best_mean, _, best = ranked[0]
+    current = [(m, o) for m, _, o in ranked if o == DEFAULTS[estimator]]
+    if current and current[0][0] <= best_mean + TIE_M:
+        best_mean, best = current[0]
+        print(f"{estimator}: the defaults are within {TIE_M} m of the best tune mean: kept", flush=True)
+    print(f"{estimator}: chosen on robots {TUNE}: {best} (tune mean {best_mean:.3f})", flush=True)
     report = [{"estimator": estimator, "robot": k, "options": best} for k in TEST]
     report += [{"estimator": estimator, "robot": k, "options": {}} for k in TEST]
     print(f"{estimator}: test robots {TEST}, chosen setting and the current defaults ({{}}):", flush=True)

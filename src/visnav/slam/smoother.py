@@ -86,16 +86,19 @@ remedy below: the fixed lag's heading error stays at the batch's 0.56-0.6 deg fo
 then drifts to 0.8 deg; final ATE 1.63x the batch's.
 
 Two remedies are known. First-estimate Jacobians (evaluate every factor on a prior variable at the
-value it had when it first entered the prior; GTSAM's fixed-lag smoothers hold such variables'
-linearisation point) keep the directions consistent but freeze the landmarks' Jacobians where they were
-after ``window_s``: on MRCLAM, where the map after 3 minutes is off by metres, that bent the map (aligned
-ATE 0.14 -> 0.27 m on robot 1). Here, with ``gauge_consistent_prior`` (the default), the prior is
+value it had when it first entered the prior: Huang, Mourikis and Roumeliotis's FEJ-EKF, ISER 2008;
+OKVIS's marginalisation) keep the directions consistent but freeze the landmarks' Jacobians where they were
+after ``window_s``: on MRCLAM, where the map after 3 minutes is off by metres, that bent the map (robot 1,
+aligned ATE 0.14 m -> 2.2 m freezing every landmark, 0.27 m freezing only those located to half their
+distance). Here, with ``gauge_consistent_prior`` (the default), the prior is
 instead re-expanded about the current estimate before every re-solve and marginalisation,
 ``J' = J + J (N_lin - N) (N^T H N)^-1 N^T H`` (``H = J^T J``) with ``N``, ``N_lin`` the tangents of
 moving the whole map at the current estimate and at ``x_lin``: ``J' N = J N_lin``, so the prior holds
 exactly the start information on those moves, its information on the map's shape is unchanged, every
 factor is linearised at the current estimate, and nothing is frozen (the observability constraint of
-Huang et al.'s OC-EKF, applied to the marginal prior).
+Huang et al.'s OC-EKF, applied to the marginal prior). Fixed lag over batch ATE with it: 0.91 on the
+recorded room, 0.97-1.05 on MRCLAM Dataset 6 robots 1-5 (1.63 and 0.83-1.16 without;
+``benchmarks/slam_smoother_cost.py``).
 
 The pose of each keyframe right after the first solve that contains it is the online estimate
 (``online_trajectory_``, delay at most ``solve_every_s``), the one before it the strictly causal
