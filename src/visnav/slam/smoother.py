@@ -82,8 +82,8 @@ factors of the window pull on it through the prior, and over an hour the map tur
 the bearing noise (the inconsistency of fixed-lag smoothers and EKF-SLAM: Huang, Mourikis and
 Roumeliotis, "Observability-based rules for designing consistent EKF SLAM estimators", IJRR 2010;
 Leutenegger et al., OKVIS, IJRR 2015). Measured on a recorded hour of the room (tune data), without the
-remedy below: the fixed lag's heading error stays at the batch's 0.56-0.6 deg for the first 10 minutes,
-then drifts to 0.8 deg; final ATE 1.63x the batch's.
+remedy below: from 5 to 10 minutes the fixed lag's heading error is the batch's (0.56-0.62 deg), then it
+drifts to 0.8 deg while the batch's stays at 0.56-0.63; final ATE 1.63x the batch's.
 
 Two remedies are known. First-estimate Jacobians (evaluate every factor on a prior variable at the
 value it had when it first entered the prior: Huang, Mourikis and Roumeliotis's FEJ-EKF, ISER 2008;
