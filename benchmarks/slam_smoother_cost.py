@@ -125,18 +125,17 @@ def living_room(laps: int, batch_every_s: float) -> None:
     )
 
 
-def room_bag(path: str, objects: str | None, batch_every_s: float, cache: str | None = None) -> None:
-    """A recorded room (``visnav sim record``): the frames recognised once, as ``visnav slam --bag``
-    does, then both estimators on the same bearings. ``cache``: an ``.npz`` the recognised bearings are
-    written to, and read from when it exists (the recognition of a 60-minute bag takes about 20 minutes
-    here)."""
+def room_bag_inputs(path: str, objects: str | None = None, cache: str | None = None) -> tuple:
+    """A recorded room (``visnav sim record``) as the smoother's inputs: odometry, bearing times, ids and
+    bearings (the frames recognised once, as ``visnav slam --bag`` does), start pose, ground truth.
+    ``cache``: an ``.npz`` the recognised bearings are written to, and read from when it exists (the
+    recognition of a 60-minute bag takes about 20 minutes here)."""
     from pathlib import Path
 
     from visnav.datasets.bags import BagSource
     from visnav.datasets.objects import load_object_database
     from visnav.pipelines.record import objects_folder_for
-    from visnav.pipelines.slam import LIVING_ROOM_DEFAULTS, recognise_frames
-    from visnav.pipelines.slam_smoother import make_smoother
+    from visnav.pipelines.slam import recognise_frames
 
     bag = Path(path)
     source = BagSource(
@@ -154,14 +153,20 @@ def room_bag(path: str, objects: str | None, batch_every_s: float, cache: str | 
         t_s, ids, z = stream.t_s, stream.object_id, stream.bearing_rad
         if cache is not None:
             np.savez(cache, t_s=t_s, object_id=ids, bearing_rad=z)
+    return source.odometry(), t_s, ids, z, source.start_pose(), source.ground_truth()
+
+
+def room_bag(path: str, objects: str | None, batch_every_s: float, cache: str | None = None) -> None:
+    """A recorded room: both estimators on the same recognised bearings (:func:`room_bag_inputs`)."""
+    from pathlib import Path
+
+    from visnav.pipelines.slam import LIVING_ROOM_DEFAULTS
+    from visnav.pipelines.slam_smoother import make_smoother
 
     def make(**kw):
         return make_smoother(LIVING_ROOM_DEFAULTS, **kw)
 
-    compare(
-        f"room-bag-{bag.stem}", source.odometry(), t_s, ids, z, source.start_pose(), source.ground_truth(),
-        make, batch_every_s,
-    )
+    compare(f"room-bag-{Path(path).stem}", *room_bag_inputs(path, objects, cache), make, batch_every_s)
 
 
 def mrclam(robot: int, batch_every_s: float, dataset: str = "MRCLAM_Dataset6") -> None:

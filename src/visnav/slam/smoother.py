@@ -78,12 +78,13 @@ holds that start information, plus a great deal of information on the map's shap
 map *at the current estimate* is no longer a direction the prior's shape information ignores (the
 rotation's tangent at a landmark depends on where the landmark is, and in inverse depth about a fixed
 centre so does the translation's): the prior then seems to measure the map's rotation, the relative
-factors of the window pull on it through the prior, and over an hour the map turns by a random walk of
-the bearing noise (the inconsistency of fixed-lag smoothers and EKF-SLAM: Huang, Mourikis and
-Roumeliotis, "Observability-based rules for designing consistent EKF SLAM estimators", IJRR 2010;
-Leutenegger et al., OKVIS, IJRR 2015). Measured on a recorded hour of the room (tune data), without the
-remedy below: from 5 to 10 minutes the fixed lag's heading error is the batch's (0.56-0.62 deg), then it
-drifts to 0.8 deg while the batch's stays at 0.56-0.63; final ATE 1.63x the batch's.
+factors of the window pull on it through the prior, and the map turns away from where the start put
+it (the inconsistency of fixed-lag smoothers and EKF-SLAM: Huang, Mourikis and Roumeliotis,
+"Observability-based rules for designing consistent EKF SLAM estimators", IJRR 2010; Leutenegger et
+al., OKVIS, IJRR 2015). Measured on a recorded hour of the room (tune data), without the remedy below:
+up to 10 minutes in the fixed lag's online heading error is the batch's, then it steps up to 0.74-0.86
+deg and stays there, while the batch's is 0.51-0.66 deg; final ATE 1.63x the batch's
+(``benchmarks/smoother_heading_drift.py``; with the remedy 0.38-0.49 deg and 0.91x).
 
 Two remedies are known. First-estimate Jacobians (evaluate every factor on a prior variable at the
 value it had when it first entered the prior: Huang, Mourikis and Roumeliotis's FEJ-EKF, ISER 2008;
