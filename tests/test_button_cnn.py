@@ -168,7 +168,11 @@ def test_tiny_training_run_exports_a_matching_onnx_and_resumes(tmp_path, require
     assert path is not None and path.is_file() and (tmp_path / "a" / "button_cnn.pt").is_file()
     assert m["onnx_max_abs_diff"] < 1e-2 and m["n_hold_photos"] == 2 and m["seed"] == 3
     det = CnnButtonDetector(model_path=path)
-    assert ATTRIBUTION in det.metadata_["attribution"] and det.settings_.flip_tta == m["settings"]["flip_tta"]
+    assert det.settings_.flip_tta == m["settings"]["flip_tta"]
+    # the test's own photos: the network credits them, not the Sun Moon photos
+    assert det.metadata_["attribution"].startswith("the annotated photos of") and ATTRIBUTION not in str(
+        det.metadata_
+    )
     assert len(det.metadata_["hold_photos"]) == 2
     path2, m2 = train_cnn_model(
         split, tmp_path / "b", seed=3, config=cfg, init_state=tmp_path / "a" / "button_cnn.pt"

@@ -11,7 +11,13 @@ import cv2
 import numpy as np
 import pytest
 
-from visnav.datasets.yolo_buttons import button_class_ids, load_button_photos, load_yolo_split
+from visnav.datasets.yolo_buttons import (
+    button_class_ids,
+    button_classes_note,
+    load_button_photos,
+    load_yolo_split,
+    training_data_attribution,
+)
 from visnav.errors import ConfigError, DataFormatError, DataNotFoundError
 from visnav.eval.detection import (
     bootstrap_interval,
@@ -24,6 +30,7 @@ from visnav.eval.detection import (
 from visnav.sim.button_patches import render_panel, render_panels
 from visnav.vision.button_features import box_features, feature_count, integral_channels, propose_boxes
 from visnav.vision.button_learned import (
+    ATTRIBUTION,
     MLP,
     ButtonModel,
     LearnedButtonDetector,
@@ -128,7 +135,9 @@ def test_model_file_round_trip_and_errors(tmp_path):
     path = m.save(tmp_path / "m.npz")
     back = ButtonModel.load(path)
     assert back.min_probability == 0.42 and back.metadata["note"] == "toy"
-    assert "Sun Moon University" in back.metadata["attribution"]
+    assert "attribution" not in back.metadata  # a file credits only the data its metadata names
+    credited = _toy_model(metadata={"attribution": "my photos"}).save(tmp_path / "c.npz")
+    assert ButtonModel.load(credited).metadata["attribution"] == "my photos"
     x = np.random.default_rng(1).normal(size=(5, feature_count()))
     assert np.allclose(back.scorer.predict(x), m.scorer.predict(x), atol=1e-5)
     (tmp_path / "bad.npz").write_bytes(b"not a model")
@@ -164,6 +173,35 @@ def test_fit_needs_photos_and_two_classes():
         TrainingConfig(hold_fraction=0.9)
 
 
+def test_layout_threshold_says_whether_the_held_out_photos_chose_it():
+    from visnav.vision.button_training import _fit_layout
+
+    rng = np.random.default_rng(5)
+    labels = [rng.random(400) < 0.02 for _ in range(6)]
+    noise = [rng.normal(size=(400, 7)) for _ in range(6)]  # nothing tells a button from the rest
+    *_, figures = _fit_layout(noise, labels, [int(lab.sum()) for lab in labels], np.random.default_rng(0))
+    assert figures["f1"] == 0.0 and figures["threshold_from_data"] is False
+    telling = [f + 6.0 * lab[:, None] for f, lab in zip(noise, labels, strict=True)]
+    *_, figures = _fit_layout(telling, labels, [int(lab.sum()) for lab in labels], np.random.default_rng(0))
+    assert figures["f1"] > 0.9 and figures["threshold_from_data"] is True
+
+
+def test_cli_train_buttons_warns_when_no_held_out_button_was_found(tmp_path, monkeypatch, capsys):
+    import visnav.pipelines.buttons_train as buttons_train
+    from visnav.cli import main
+
+    def untrained(*_a, **_k):
+        hold = {"precision": 1.0, "recall": 0.0, "f1": 0.0, "threshold": 0.2, "threshold_from_data": False}
+        return None, {"hold": hold, "n_training_photos": 6, "n_rendered_panels": 0, "n_hold_photos": 2}
+
+    monkeypatch.setattr(buttons_train, "train_button_model", untrained)
+    with pytest.raises(SystemExit) as exc:
+        main(["train-buttons", "--dir", str(_yolo_folder(tmp_path)), "--out", str(tmp_path / "run")])
+    assert exc.value.code == 0
+    err = capsys.readouterr().err
+    assert "warning: on the 2 held-out photos no button was found" in err and "not chosen by data" in err
+
+
 def test_cli_train_buttons_then_score_new_panels(tmp_path):
     """`visnav train-buttons` on a YOLO folder of rendered panels (plus rendered ones); on panels it never
     saw, the scorer ranks candidates on buttons above the background (a tiny training set: the detection
@@ -178,6 +216,11 @@ def test_cli_train_buttons_then_score_new_panels(tmp_path):
     model = ButtonModel.load(tmp_path / "run" / "button_detector.npz")
     assert model.metadata["n_training_photos"] == 16 and model.metadata["n_rendered_panels"] == 6
     assert model.metadata["n_hold_photos"] == 3 and 0.2 <= model.min_probability <= 0.85
+    # the photos are the test's own (no Roboflow block): the file must not credit the Sun Moon photos
+    assert model.metadata["attribution"].startswith("the annotated photos of") and "Sun Moon" not in str(
+        model.metadata
+    )
+    assert model.metadata["classes"].startswith("every YOLO class but")
     assert "hold" in json.loads((tmp_path / "run" / "metrics.json").read_text())
     on, off = [], []
     for img, boxes in render_panels(4, np.random.default_rng(99), variety=True, box="button", stretch_px=416):
@@ -248,6 +291,31 @@ def _yolo_folder(root: Path, n: int = 3, yaml_in_parent: bool = True) -> Path:
         lines.append("1 0.9 0.1 0.05 0.05")  # a display: not a button
         (split / "labels" / f"p{k}.txt").write_text("\n".join(lines) + "\n")
     return split
+
+
+def test_training_data_attribution_follows_the_folder(tmp_path):
+    split = _yolo_folder(tmp_path / "plain")
+    plain = "the annotated photos of plain/valid/ (their licence, not recorded there, applies)"
+    assert training_data_attribution(split) == plain
+    rf = tmp_path / "rf"
+    rf_split = _yolo_folder(rf)
+    (rf / "data.yaml").write_text(
+        _NAMES + "roboflow:\n  workspace: acme-robotics\n  project: lift-panels\n  license: CC BY 4.0\n"
+    )
+    assert training_data_attribution(rf_split) == "Acme Robotics, Lift Panels, Roboflow Universe (CC BY 4.0)"
+    (rf / "data.yaml").write_text(_NAMES + "roboflow: [not, a, map]\n")
+    assert training_data_attribution(rf_split).startswith("the annotated photos of rf/valid/")
+    (rf / "data.yaml").write_text("names: ['sign', 'button']\n")
+    assert button_classes_note(rf_split) == "the YOLO class 'button'"
+    assert button_classes_note(split).startswith("every YOLO class but bt_keyhole")
+
+
+def test_training_data_attribution_of_the_staged_photos(require_dataset):
+    sunmoon = require_dataset("elevator_buttons_sunmoon")
+    assert training_data_attribution(sunmoon / "train") == ATTRIBUTION
+    voc = require_dataset("elevator_buttons") / "images" / "test"
+    assert training_data_attribution(voc).startswith("the annotated photos of images/test/")
+    assert button_classes_note(voc) == "Pascal-VOC objects named 'button'"
 
 
 def test_yolo_loader_maps_classes_and_converts_boxes(tmp_path):

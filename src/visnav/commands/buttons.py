@@ -191,6 +191,13 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
                 on_stage=on_stage,
             )
         hold = metrics["hold"]
+        if not hold.get("threshold_from_data", True):
+            typer.echo(
+                f"visnav: warning: on the {metrics['n_hold_photos']} held-out photos no button was found at "
+                f"any threshold, so {hold['threshold']} is the grid's first, not chosen by data; train on "
+                "more annotated photos",
+                err=True,
+            )
         print_summary(
             folder,
             {

@@ -36,6 +36,8 @@ __all__ = [
     "load_button_photos",
     "load_yolo_names",
     "load_yolo_split",
+    "training_data_attribution",
+    "button_classes_note",
 ]
 
 NON_BUTTON_CLASSES = frozenset(
@@ -74,6 +76,47 @@ def load_yolo_names(yaml_path: str | Path) -> tuple[str, ...]:
     if nc is not None and nc != len(names):
         raise DataFormatError(path, f"field 'nc' ({nc!r}) disagrees with the {len(names)} entries of 'names'")
     return tuple(str(n) for n in names)
+
+
+def training_data_attribution(folder: str | Path) -> str:
+    """Who to credit for weights trained on the photos of ``folder`` (written into the model file).
+
+    A Roboflow export (a ``roboflow:`` block with ``workspace``, ``project`` and ``license`` in the
+    ``data.yaml`` of the folder or its parent) is credited as Roboflow Universe asks: for
+    ``elevator_buttons_sunmoon``, "Sun Moon University, Elevator Button Recognition, Roboflow Universe
+    (CC BY 4.0)". Any other folder records only where the photos came from: their licence is not known
+    here, and it is theirs, not the Sun Moon photos', that governs the weights.
+    """
+    root = Path(folder)
+    credit = _roboflow_credit(root / "data.yaml") or _roboflow_credit(root.parent / "data.yaml")
+    where = f"{root.resolve().parent.name}/{root.resolve().name}"
+    return credit or f"the annotated photos of {where}/ (their licence, not recorded there, applies)"
+
+
+def _roboflow_credit(path: Path) -> str | None:
+    """The Roboflow Universe credit of a ``data.yaml``'s ``roboflow:`` block; ``None`` without one."""
+    if not path.is_file():
+        return None
+    try:
+        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError):
+        return None
+    rf = doc.get("roboflow") if isinstance(doc, dict) else None
+    fields = ("workspace", "project", "license")
+    if not isinstance(rf, dict) or not all(isinstance(rf.get(k), str) for k in fields):
+        return None
+    workspace, project = (rf[k].replace("-", " ").replace("_", " ").title() for k in ("workspace", "project"))
+    return f"{workspace}, {project}, Roboflow Universe ({rf['license']})"
+
+
+def button_classes_note(folder: str | Path) -> str:
+    """Which annotations of ``folder`` count as buttons, in words (written into the model file)."""
+    if not is_yolo_folder(folder):
+        return "Pascal-VOC objects named 'button'"
+    names = load_yolo_names(find_data_yaml(folder))
+    if "button" in names:
+        return "the YOLO class 'button'"
+    return "every YOLO class but " + ", ".join(sorted(NON_BUTTON_CLASSES))
 
 
 def button_class_ids(names: tuple[str, ...]) -> frozenset[int]:

@@ -29,13 +29,12 @@ from typing import Any
 
 import numpy as np
 
-from visnav.datasets.yolo_buttons import load_button_photos
+from visnav.datasets.yolo_buttons import load_button_photos, training_data_attribution
 from visnav.errors import ConfigError
 from visnav.eval.detection import match_detections, precision_recall
 from visnav.io import save_json
 from visnav.pipelines.odometry import StageCallback, ignore_stage
 from visnav.vision.button_cnn import (
-    ATTRIBUTION,
     CnnButtonDetector,
     CnnSettings,
     decode_outputs,
@@ -289,7 +288,7 @@ def train_cnn_model(
     n_params = int(sum(p.numel() for p in net.parameters()))
     meta = {
         "settings": asdict(settings),
-        "attribution": ATTRIBUTION,
+        "attribution": training_data_attribution(train_folder),
         "training_folder": Path(train_folder).name,
         "training_parent": Path(train_folder).resolve().parent.name,
         "n_training_photos": len(fit_idx),

@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 
 from visnav.datasets.elevator_buttons import AnnotatedImage
-from visnav.datasets.yolo_buttons import load_button_photos
+from visnav.datasets.yolo_buttons import button_classes_note, load_button_photos, training_data_attribution
 from visnav.io import save_json
 from visnav.pipelines.odometry import StageCallback, ignore_stage
-from visnav.vision.button_learned import ATTRIBUTION, ButtonModel
+from visnav.vision.button_learned import ButtonModel
 from visnav.vision.button_training import TrainingConfig, fit_button_model
 
 __all__ = ["LazyPhotos", "train_button_model"]
@@ -71,8 +71,8 @@ def train_button_model(
         "n_training_photos": len(items),
         "n_rendered_panels": n_rendered,
         "seed": seed,
-        "classes": "every class but led, keyhole, bt_keyhole, key, switch, bt_switch, speaker, indicator",
-        "attribution": ATTRIBUTION,
+        "classes": button_classes_note(train_folder),
+        "attribution": training_data_attribution(train_folder),
     }
     model = fit_button_model(
         photos, truths, rng, config=cfg, synthetic=synthetic, metadata=meta, on_progress=on_progress

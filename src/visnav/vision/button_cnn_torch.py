@@ -27,7 +27,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from visnav.vision.button_cnn import _RAW_CLIP, ATTRIBUTION, METADATA_KEY
+from visnav.vision.button_cnn import _RAW_CLIP, METADATA_KEY
 
 __all__ = ["ButtonNet", "export_onnx", "predict_maps", "save_state", "ttf_loss"]
 
@@ -149,11 +149,12 @@ def export_onnx(net: nn.Module, path: str | Path, work_px: int, metadata: dict[s
     )
     model = onnx.load_from_string(buf.getvalue())
     del model.metadata_props[:]
-    for key, value in (("attribution", ATTRIBUTION), (METADATA_KEY, json.dumps(metadata, sort_keys=True))):
+    attribution = str(metadata.get("attribution", "not recorded"))
+    for key, value in (("attribution", attribution), (METADATA_KEY, json.dumps(metadata, sort_keys=True))):
         entry = model.metadata_props.add()
         entry.key, entry.value = key, value
     model.producer_name = "visnav train-buttons --method cnn"
-    model.doc_string = f"visnav button detector; trained on {ATTRIBUTION}"
+    model.doc_string = f"visnav button detector; trained on {attribution}"
     return atomic_write_bytes(path, model.SerializeToString())
 
 

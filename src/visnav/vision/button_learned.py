@@ -155,7 +155,7 @@ class ButtonModel:
         arrays["layout_coef"] = np.asarray(self.layout_coef, float)
         for k in self._SCALARS:
             arrays[k] = np.asarray(getattr(self, k), float)
-        arrays["metadata"] = np.asarray(json.dumps({"attribution": ATTRIBUTION, **self.metadata}))
+        arrays["metadata"] = np.asarray(json.dumps(self.metadata))
 
         def write(tmp: Path) -> None:
             with open(tmp, "wb") as fh:

@@ -177,6 +177,8 @@ def _fit_layout(
         p, r, f1 = _prf(tp, nd, sum(n_truth))
         if f1 > best[0]:
             best = (f1, float(t), {"precision": p, "recall": r, "f1": f1, "threshold": float(t)})
+    # no held-out button found at any threshold: the first one of the grid is kept, not chosen by data
+    best[2]["threshold_from_data"] = best[0] > 0.0
     x = np.vstack([f for f in feats if f.shape[0]] or [np.empty((0, 7))])
     y = np.concatenate([lab for lab, f in zip(labels, feats, strict=True) if f.shape[0]] or [np.empty(0)])
     if np.unique(y).size < 2:
