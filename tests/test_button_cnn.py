@@ -167,6 +167,8 @@ def test_tiny_training_run_exports_a_matching_onnx_and_resumes(tmp_path, require
     path, m = train_cnn_model(split, tmp_path / "a", seed=3, config=cfg)
     assert path is not None and path.is_file() and (tmp_path / "a" / "button_cnn.pt").is_file()
     assert m["onnx_max_abs_diff"] < 1e-2 and m["n_hold_photos"] == 2 and m["seed"] == 3
+    assert m["hold"]["threshold_from_data"] == (m["hold"]["f1"] > 0)
+    assert m["classes"].startswith("every YOLO class but")
     det = CnnButtonDetector(model_path=path)
     assert det.settings_.flip_tta == m["settings"]["flip_tta"]
     # the test's own photos: the network credits them, not the Sun Moon photos
@@ -272,3 +274,23 @@ def test_cli_train_cnn_without_torch_is_one_line(tmp_path, capsys, monkeypatch):
     with pytest.raises(SystemExit) as exc:
         main(["train-buttons", "--dir", str(tmp_path), "--method", "svm"])
     assert exc.value.code == 2 and "--method" in capsys.readouterr().err
+
+
+def test_cli_cnn_training_warns_when_no_held_out_button_was_found(tmp_path, monkeypatch, capsys):
+    import visnav.pipelines.buttons_cnn_train as cnn_train
+    from test_button_learned import _yolo_folder
+    from visnav.cli import main
+
+    def untrained(*_a, **_k):
+        hold = {"precision": 1.0, "recall": 0.0, "f1": 0.0, "epoch": 1, "score_threshold": 0.3,
+                "nms_iou": 0.5, "training_seconds": 1.0, "threshold_from_data": False}
+        return None, {"hold": hold, "n_training_photos": 8, "n_hold_photos": 2}
+
+    monkeypatch.setattr(cnn_train, "train_cnn_model", untrained)
+    split = _yolo_folder(tmp_path)
+    args = ["train-buttons", "--method", "cnn", "--dir", str(split), "--out", str(tmp_path / "r")]
+    with pytest.raises(SystemExit) as exc:
+        main(args)
+    assert exc.value.code == 0
+    err = capsys.readouterr().err
+    assert "warning: on the 2 held-out photos no button was found" in err and "0.3 is the grid's first" in err

@@ -191,13 +191,7 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
                 on_stage=on_stage,
             )
         hold = metrics["hold"]
-        if not hold.get("threshold_from_data", True):
-            typer.echo(
-                f"visnav: warning: on the {metrics['n_hold_photos']} held-out photos no button was found at "
-                f"any threshold, so {hold['threshold']} is the grid's first, not chosen by data; train on "
-                "more annotated photos",
-                err=True,
-            )
+        _warn_if_no_held_out_button(metrics, hold["threshold"])
         print_summary(
             folder,
             {
@@ -207,6 +201,17 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
                 "held-out recall": hold["recall"],
                 "threshold": hold["threshold"],
             },
+        )
+
+
+def _warn_if_no_held_out_button(metrics: dict, threshold: float) -> None:
+    """One line on stderr when the held-out photos could not choose the detection threshold."""
+    if not metrics["hold"].get("threshold_from_data", True):
+        typer.echo(
+            f"visnav: warning: on the {metrics['n_hold_photos']} held-out photos no button was found at "
+            f"any threshold, so {threshold} is the grid's first, not chosen by data; train on more "
+            "annotated photos",
+            err=True,
         )
 
 
@@ -241,6 +246,7 @@ def _train_cnn(
             folder_in, folder, seed=seed, config=cfg, init_state=init, on_stage=on_stage, on_progress=progress
         )
     hold = metrics["hold"]
+    _warn_if_no_held_out_button(metrics, hold["score_threshold"])
     print_summary(
         folder,
         {

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from visnav.datasets.yolo_buttons import load_button_photos, training_data_attribution
+from visnav.datasets.yolo_buttons import button_classes_note, load_button_photos, training_data_attribution
 from visnav.errors import ConfigError
 from visnav.eval.detection import match_detections, precision_recall
 from visnav.io import save_json
@@ -298,9 +298,11 @@ def train_cnn_model(
         "init_state": None if init is None else init.name,
         "config": {k: v for k, v in asdict(cfg).items() if k not in ("threshold_grid", "nms_grid")},
         "n_parameters": n_params,
-        "hold": {k: best[k] for k in best if k != "f1"} | {"f1": best["f1"]},
+        # no held-out button found at any setting: the grid's first is kept, not chosen by data
+        "hold": {k: best[k] for k in best if k != "f1"}
+        | {"f1": best["f1"], "threshold_from_data": bool(best["f1"] > 0)},
         "history": history,
-        "classes": "every class but led, keyhole, bt_keyhole, key, switch, bt_switch, speaker, indicator",
+        "classes": button_classes_note(train_folder),
     }
     metrics: dict[str, Any] = {k: v for k, v in meta.items() if k != "hold_photos"}
     path = None
