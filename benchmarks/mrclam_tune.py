@@ -33,19 +33,37 @@ EKF_GRID = {
     "iterations": (1, 2, 3, 5),
     "calibration": (False, True),
 }
-#: The settings in use (the grid's point equal to today's defaults) and the margin a challenger needs: a
-#: setting replaces them only with a tune mean lower by more than ``TIE_M`` (the tune robots cannot tell
-#: millimetres apart: a change of method moves single robots by centimetres).
-DEFAULTS = {
-    "ekf": {"bearing_sigma_rad": 0.035, "iterations": 3, "calibration": False},
-    "smoother": {"bearing_sigma_rad": 0.035, "loss": "huber", "loss_scale": 1.345},
-}
+#: The margin a challenger needs: a setting replaces the defaults in use (:func:`current_defaults`) only
+#: with a tune mean lower by more than ``TIE_M`` (the tune robots cannot tell millimetres apart: a change
+#: of method moves single robots by centimetres).
 TIE_M = 0.01
 SMOOTHER_GRID = {
     "bearing_sigma_rad": (0.02, 0.035, 0.05),
     "loss": ("huber", "cauchy"),
     "loss_scale": (1.345, 2.385),  # 95 % efficiency on Gaussian data: Huber 1.345, Cauchy 2.385
 }
+
+
+def current_defaults(estimator: str) -> dict:
+    """The grid's point that the library uses today (``MRCLAM_DEFAULTS``, the smoother's own defaults)."""
+    import inspect
+
+    from visnav.pipelines.slam import MRCLAM_DEFAULTS
+    from visnav.pipelines.slam_smoother import mrclam_smoother_settings
+    from visnav.slam.smoother import BearingOnlySmoother
+
+    if estimator == "ekf":
+        return {
+            "bearing_sigma_rad": MRCLAM_DEFAULTS["bearing_sigma_rad"],
+            "iterations": MRCLAM_DEFAULTS["iterations"],
+            "calibration": bool(MRCLAM_DEFAULTS["calibration"]),
+        }
+    params = inspect.signature(BearingOnlySmoother).parameters
+    return {
+        "bearing_sigma_rad": mrclam_smoother_settings()["bearing_sigma_rad"],
+        "loss": params["loss"].default,
+        "loss_scale": params["loss_scale"].default,
+    }
 
 
 def one_run(task: dict) -> dict:
@@ -141,7 +159,8 @@ def tune_and_report(estimator: str, grid: dict, workers: int) -> None:
     print(f"{estimator}: {len(settings)} settings on the tune robots {TUNE}", flush=True)
     ranked = _table(run_many(one_run, tasks, workers=workers), TUNE)
     best_mean, _, best = ranked[0]
-    current = [(m, o) for m, _, o in ranked if o == DEFAULTS[estimator]]
+    defaults = current_defaults(estimator)
+    current = [(m, o) for m, _, o in ranked if o == defaults]
     if current and current[0][0] <= best_mean + TIE_M:
         best_mean, best = current[0]
         print(f"{estimator}: the defaults are within {TIE_M} m of the best tune mean: kept", flush=True)
