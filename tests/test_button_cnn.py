@@ -3,6 +3,7 @@ the ONNX metadata reader, the shipped network run by cv2.dnn, model selection, a
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -181,6 +182,9 @@ def test_tiny_training_run_exports_a_matching_onnx_and_resumes(tmp_path, require
     )
     assert m2["init_state"] == "button_cnn.pt"
     assert CnnButtonDetector(model_path=path2).metadata_["hold_photos"] == det.metadata_["hold_photos"]
+    other = dataclasses.replace(cfg, widths=(8, 8, 8, 16, 24))
+    with pytest.raises(ConfigError, match="button_cnn.pt: not weights of a network with stage widths"):
+        train_cnn_model(split, None, seed=3, config=other, init_state=tmp_path / "a" / "button_cnn.pt")
 
 
 # ---- the ONNX file and cv2.dnn ----------------------------------------------------------------------
@@ -294,3 +298,32 @@ def test_cli_cnn_training_warns_when_no_held_out_button_was_found(tmp_path, monk
     assert exc.value.code == 0
     err = capsys.readouterr().err
     assert "warning: on the 2 held-out photos no button was found" in err and "0.3 is the grid's first" in err
+
+
+def test_cli_train_cnn_widths_reach_the_network_and_bad_ones_are_one_line(tmp_path, monkeypatch, capsys):
+    import visnav.pipelines.buttons_cnn_train as cnn_train
+    from test_button_learned import _yolo_folder
+    from visnav.cli import main
+
+    seen = {}
+
+    def record(_folder, _out, *, config, **_k):
+        seen["widths"] = config.widths
+        hold = {"precision": 1.0, "recall": 1.0, "f1": 1.0, "epoch": 1, "score_threshold": 0.3,
+                "nms_iou": 0.5, "training_seconds": 1.0, "threshold_from_data": True}
+        return None, {"hold": hold, "n_training_photos": 8, "n_hold_photos": 2}
+
+    monkeypatch.setattr(cnn_train, "train_cnn_model", record)
+    split = _yolo_folder(tmp_path)
+    base = ["train-buttons", "--method", "cnn", "--dir", str(split)]
+    with pytest.raises(SystemExit) as exc:
+        main([*base, "--widths", "8,16,24,32,40", "--out", str(tmp_path / "r")])
+    assert exc.value.code == 0 and seen["widths"] == (8, 16, 24, 32, 40)
+    for bad in ("8,16,24,32", "8,16,x,32,40", "8,16,0,32,40"):
+        with pytest.raises(SystemExit) as exc:
+            main([*base, "--widths", bad, "--out", str(tmp_path / "bad")])
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and "--widths" in err and "Traceback" not in err
+    with pytest.raises(SystemExit) as exc:
+        main(["train-buttons", "--method", "learned", "--dir", str(split), "--widths", "8,16,24,32,40"])
+    assert exc.value.code == 2 and "--method cnn only" in capsys.readouterr().err

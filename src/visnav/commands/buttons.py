@@ -152,6 +152,13 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             Path | None,
             typer.Option("--init", help="cnn: start from the button_cnn.pt of an earlier run (same seed)."),
         ] = None,
+        widths: Annotated[
+            str | None,
+            typer.Option(
+                "--widths",
+                help="cnn: channels of the network's five stages, comma-separated (default 16,32,48,64,80).",
+            ),
+        ] = None,
         seed: SeedOption = 0,
         out: OutOption = None,
         overwrite: OverwriteOption = False,
@@ -171,9 +178,17 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
             if method != "cnn":
                 raise ConfigError("--init applies to --method cnn only")
             require_file(init, "PyTorch weights of an earlier run", "--init")
-        config = {"dir": folder_in, "method": method, "rendered": rendered, "epochs": epochs, "init": init}
+        stage_widths = _parse_widths(widths, method)
+        config = {
+            "dir": folder_in,
+            "method": method,
+            "rendered": rendered,
+            "epochs": epochs,
+            "init": init,
+            "widths": stage_widths,
+        }
         if method == "cnn":
-            _train_cnn(folder_in, epochs, seed, out, overwrite, config, init)
+            _train_cnn(folder_in, epochs, seed, out, overwrite, config, init, stage_widths)
             return
         from visnav.pipelines.buttons_train import train_button_model
         from visnav.vision.button_training import TrainingConfig
@@ -204,6 +219,23 @@ def register(app: typer.Typer, eval_app: typer.Typer) -> None:
         )
 
 
+def _parse_widths(text: str | None, method: str) -> tuple[int, ...] | None:
+    """``--widths "16,32,48,64,80"`` as five positive ints; None when not given."""
+    from visnav.errors import ConfigError
+
+    if text is None:
+        return None
+    if method != "cnn":
+        raise ConfigError("--widths applies to --method cnn only")
+    try:
+        values = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 5 or min(values) < 1:
+        raise ConfigError(f"--widths ({text!r}) must be five positive integers, e.g. 16,32,48,64,80")
+    return values
+
+
 def _warn_if_no_held_out_button(metrics: dict, threshold: float) -> None:
     """One line on stderr when the held-out photos could not choose the detection threshold."""
     if not metrics["hold"].get("threshold_from_data", True):
@@ -223,11 +255,15 @@ def _train_cnn(
     overwrite: bool,
     config: dict,
     init: Path | None,
+    widths: tuple[int, ...] | None = None,
 ) -> None:
     """``visnav train-buttons --method cnn``: per-epoch lines on stderr, the summary on stdout."""
     from visnav.pipelines.buttons_cnn_train import CnnTrainingConfig, train_cnn_model
 
-    cfg = CnnTrainingConfig() if epochs is None else CnnTrainingConfig(epochs=epochs)
+    options: dict = {} if epochs is None else {"epochs": epochs}
+    if widths is not None:
+        options["widths"] = widths
+    cfg = CnnTrainingConfig(**options)
 
     def progress(row: dict) -> None:
         hold = row.get("hold")

@@ -189,7 +189,14 @@ def _fit(
     torch.manual_seed(int(rng.integers(2**31)))
     net = ButtonNet(cfg.widths)
     if init_state is not None:
-        net.load_state_dict(torch.load(init_state, weights_only=True))
+        try:
+            net.load_state_dict(torch.load(init_state, weights_only=True))
+        except RuntimeError as err:  # another network's weights (e.g. other stage widths)
+            first = str(err).strip().splitlines()
+            raise ConfigError(
+                f"{init_state}: not weights of a network with stage widths {cfg.widths} "
+                f"({first[1].strip() if len(first) > 1 else first[0]})"
+            ) from None
     if cfg.bf16:
         net = net.to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
