@@ -265,3 +265,26 @@ def test_corners_wait_for_a_tight_prior():
     tight.start(true, np.diag([0.25, 0.25, 0.01]))
     _, _, up = tight.update_frame([], [], [corner])
     assert up.n_observed == 1  # offered to the association (matched or dropped there)
+
+
+def test_corners_are_kept_only_where_a_wall_of_their_building_ends():
+    from visnav.localization.frontend import corners_at_wall_ends
+    from visnav.vision.skyline import CornerObservation
+    from visnav.vision.walls import WallObservation
+
+    cov = np.eye(2)
+    wall = WallObservation(alpha=10.0, beta=0.0, cov=cov, u_min=-40.0, u_max=20.0, n_inliers=30)
+    cx = 160.0
+
+    def corner(u_raw: float, side: int) -> CornerObservation:
+        return CornerObservation(u_raw, 10.0, cov, 30.0, side)
+
+    at_right_end = corner(cx + 24.0, -1)  # building on its left, the wall ends 4 px before it
+    at_left_end = corner(cx - 45.0, +1)  # building on its right, the wall starts 5 px after it
+    wrong_side = corner(cx + 20.0, +1)  # the wall's right end, but the building on the right
+    mid_wall = corner(cx - 10.0, -1)  # a cloud border above the middle of the wall
+    kept = corners_at_wall_ends([at_right_end, at_left_end, wrong_side, mid_wall], [wall], cx, 7.0)
+    assert kept == [at_right_end, at_left_end]
+    assert corners_at_wall_ends([at_right_end], [wall], cx, 3.0) == []
+    assert corners_at_wall_ends([at_right_end], [], cx, 7.0) == []
+

@@ -3,7 +3,7 @@ stereo pair -> disparity -> walls, skylines, VPs, corners."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -12,7 +12,7 @@ from visnav.vision.skyline import CornerObservation, SkylineDetector, SkylineRes
 from visnav.vision.stereo import CameraTilt, DisparityMap, SADStereo, StereoCamera
 from visnav.vision.walls import WallExtractor, WallObservation
 
-__all__ = ["FrameFeatures", "StereoFrontEnd"]
+__all__ = ["FrameFeatures", "StereoFrontEnd", "corners_at_wall_ends"]
 
 
 @dataclass(frozen=True)
@@ -45,6 +45,9 @@ class StereoFrontEnd:
         The one-floor height prior of the paper (building regions must be at least this tall).
     stereo, walls, skyline : optional
         Replace the default stages.
+    corner_wall_px : float or None, default=None
+        Keep a corner only where an observed wall on its building's side ends within this many columns
+        of it (:func:`corners_at_wall_ends`); None keeps every corner the skyline gives.
     """
 
     def __init__(
@@ -56,8 +59,10 @@ class StereoFrontEnd:
         stereo: SADStereo | None = None,
         walls: WallExtractor | None = None,
         skyline: SkylineDetector | None = None,
+        corner_wall_px: float | None = None,
     ) -> None:
         self.camera = camera
+        self.corner_wall_px = corner_wall_px
         self.stereo = (
             stereo
             if stereo is not None
@@ -96,4 +101,26 @@ class StereoFrontEnd:
         disp = self.stereo.compute(left, right)
         walls = self.walls.extract(disp, rng, tilt)
         sky = self.skyline.detect(left, disp, tilt)
+        if self.corner_wall_px is not None:
+            kept = corners_at_wall_ends(sky.corners, walls, self.camera.cx_px, self.corner_wall_px)
+            sky = replace(sky, corners=kept)
         return FrameFeatures(disp, walls, sky)
+
+
+def corners_at_wall_ends(
+    corners: list[CornerObservation], walls: list[WallObservation], cx_px: float, tol_px: float
+) -> list[CornerObservation]:
+    """The corners where a wall of the frame ends: a building's vertical edge is where its wall stops.
+
+    A corner with the building on its left (``side = -1``) needs a wall whose right end ``u_max`` lies
+    within ``tol_px`` columns of it, one with the building on its right a wall whose ``u_min`` does (wall
+    columns are principal-point relative, corner columns raw). A jump of the skyline with no wall ending
+    under it is a tree crown, a vehicle or the border of a cloud, not a building corner.
+    """
+    kept = []
+    for c in corners:
+        u = c.u_px - cx_px
+        ends = [w.u_max if c.side < 0 else w.u_min for w in walls]
+        if any(abs(e - u) <= tol_px for e in ends):
+            kept.append(c)
+    return kept

@@ -85,7 +85,10 @@ def make_rig(name: str) -> CampusRig:
 
 def city_frontend(rig: CampusRig, *, pitch_rad: float = 0.0, roll_rad: float = 0.0) -> StereoFrontEnd:
     """The front end with its pixel sizes scaled to the image width (640 px is the reference): disparity
-    range down to 4 m, SAD window 11 (7 below 480 px), shortest wall and skyline segment 4% of the width."""
+    range down to 4 m, SAD window 11 (7 below 480 px), shortest wall and skyline segment 4% of the width;
+    a corner is kept only where an observed wall ends within one SAD window of it
+    (:func:`~visnav.localization.frontend.corners_at_wall_ends`: in a city most jumps of the skyline are
+    tree crowns, vehicles and cloud borders)."""
     cam = rig.camera
     scale = rig.width_px / 640.0
     n_disp = int(min(256, 16 * np.ceil(cam.fb / 4.0 / 16)))
@@ -116,7 +119,7 @@ def city_frontend(rig: CampusRig, *, pitch_rad: float = 0.0, roll_rad: float = 0
         pitch_rad=pitch_rad,
         roll_rad=roll_rad,
     )
-    return StereoFrontEnd(cam, stereo=stereo, walls=walls, skyline=sky)
+    return StereoFrontEnd(cam, stereo=stereo, walls=walls, skyline=sky, corner_wall_px=float(block))
 
 
 def load_map(path: str | Path) -> RoughMap:

@@ -121,6 +121,7 @@ def run_kitti(
             disparity_erode_px=13,
             corner_window_px=(3, round(12 * scale)),
         ),
+        corner_wall_px=11.0,  # one SAD window, as in the city front end
     )
     loc = RoughMapLocalizer(
         rough,
