@@ -287,4 +287,8 @@ def test_corners_are_kept_only_where_a_wall_of_their_building_ends():
     assert kept == [at_right_end, at_left_end]
     assert corners_at_wall_ends([at_right_end], [wall], cx, 3.0) == []
     assert corners_at_wall_ends([at_right_end], [], cx, 7.0) == []
+    from visnav.errors import ConfigError
+    from visnav.localization.frontend import StereoFrontEnd
 
+    with pytest.raises(ConfigError, match="corner_wall_px"):
+        StereoFrontEnd(CAM, corner_wall_px=0.0)

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from visnav.errors import ConfigError
 from visnav.vision.skyline import CornerObservation, SkylineDetector, SkylineResult, VanishingPointObservation
 from visnav.vision.stereo import CameraTilt, DisparityMap, SADStereo, StereoCamera
 from visnav.vision.walls import WallExtractor, WallObservation
@@ -61,6 +62,8 @@ class StereoFrontEnd:
         skyline: SkylineDetector | None = None,
         corner_wall_px: float | None = None,
     ) -> None:
+        if corner_wall_px is not None and not corner_wall_px > 0:
+            raise ConfigError(f"corner_wall_px ({corner_wall_px!r}) must be > 0 or None")
         self.camera = camera
         self.corner_wall_px = corner_wall_px
         self.stereo = (
