@@ -292,3 +292,14 @@ def test_corners_are_kept_only_where_a_wall_of_their_building_ends():
 
     with pytest.raises(ConfigError, match="corner_wall_px"):
         StereoFrontEnd(CAM, corner_wall_px=0.0)
+
+
+def test_city_and_paper_front_ends_apply_the_corner_rule_as_documented():
+    """The city front end keeps corners at wall ends within one SAD window; the paper's keeps all."""
+    from visnav.localization.frontend import StereoFrontEnd
+    from visnav.pipelines.city import city_frontend, make_rig
+
+    for rig_name, window in (("paper-small", 7.0), ("paper", 11.0), ("kitti", 11.0)):
+        front = city_frontend(make_rig(rig_name))
+        assert front.corner_wall_px == window == front.stereo.block_size
+    assert StereoFrontEnd(CAM).corner_wall_px is None
