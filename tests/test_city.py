@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from visnav.errors import ConfigError
 from visnav.maps.rough_map import polygon_area
 
 OSM_DIR = (
@@ -493,6 +494,38 @@ def test_global_start_street_and_sky_evidence(karlsruhe):
     order = np.argsort(through[free])
     assert np.all(np.diff(ll[free][order]) <= 1e-9)  # more seen-through columns, lower likelihood
     assert pf.sky_columns(np.full(cam.width_px, -1.0))[0].size == 0  # no sky, no evidence
+
+
+def test_global_start_hands_over_only_after_the_spread_stays_small(karlsruhe):
+    """``handover_frames`` = K: converged only once the spread has been below the hand-over limits after
+    K updates in a row; a frame with a wide spread starts the count again; K < 1 is refused."""
+    from visnav.localization.global_start import GlobalStart
+    from visnav.pipelines.city import make_rig
+
+    cam = make_rig("paper-small").camera
+    pf = GlobalStart(karlsruhe, cam, n_particles=50, handover_frames=3, street_off_share=None)
+    pf.start((0.0, 0.0), 60.0, np.random.default_rng(2))
+    assert not pf.estimate().converged  # wide cloud
+    tight = pf.particles[0] + np.random.default_rng(3).normal(0.0, [0.2, 0.2, 0.005], (50, 3))
+    pf.particles = tight.copy()
+    states = []
+    for _ in range(3):
+        pf.update([])  # no evidence: the cloud stays as it is
+        states.append(pf.estimate().converged)
+    assert states == [False, False, True]
+    pf.particles[:25, 0] += 20.0  # the cloud splits: the count starts again
+    pf.update([])
+    assert not pf.estimate().converged
+    pf.particles = tight.copy()
+    pf.update([])
+    assert not pf.estimate().converged
+    one = GlobalStart(karlsruhe, cam, n_particles=50, street_off_share=None)
+    one.start((0.0, 0.0), 60.0, np.random.default_rng(2))
+    one.particles = tight.copy()
+    one.update([])
+    assert one.estimate().converged  # the default: hand over at the first tight frame
+    with pytest.raises(ConfigError, match="handover_frames"):
+        GlobalStart(karlsruhe, cam, n_particles=50, handover_frames=0)
 
 
 def test_street_distance_without_a_usable_street_is_infinite():

@@ -48,6 +48,11 @@ Robotics*, 2005, Table 8.2, "MCL"):
   heading spread below ``handover_std_deg``, :meth:`estimate` gives the mean and covariance with which the
   EKF (:class:`~visnav.localization.localizer.RoughMapLocalizer`) starts (1.5 m, chosen on Karlsruhe:
   success 0.45 against 0.35 at 2.5 m; :func:`visnav.pipelines.city.global_once` allows 50 frames).
+  With ``handover_frames`` = K > 1 the spread must have stayed below both for K frames in a row (an
+  option, not the paper's: a cloud that has just collapsed is often a few metres off, and the particles
+  may move it back before the EKF, which matches few of a city's walls, takes over). Measured on
+  Karlsruhe (50 starts): 1 / 3 / 5 frames gave success 0.60 / 0.64 / 0.60, within the noise of 50
+  starts, so the default stays 1 (``docs/evaluation.md``).
 """
 
 from __future__ import annotations
@@ -95,6 +100,7 @@ class GlobalStart:
     noise_inflation: float = 2.0
     handover_std_m: float = 1.5
     handover_std_deg: float = 4.0
+    handover_frames: int = 1
     max_range_m: float = 80.0
     likelihood_power: float = 0.1
     on_streets: bool = True
@@ -111,6 +117,9 @@ class GlobalStart:
     def __post_init__(self) -> None:
         if self.n_particles < 10:
             raise ConfigError(f"n_particles ({self.n_particles}) must be >= 10")
+        if self.handover_frames < 1:
+            raise ConfigError(f"handover_frames ({self.handover_frames}) must be >= 1")
+        self._tight_frames = 0
         for name in ("sigma_d_px", "handover_std_m", "handover_std_deg", "max_range_m", "likelihood_power"):
             check_positive(name, getattr(self, name))
         if not 0.0 < self.outlier < 1.0:
@@ -144,6 +153,7 @@ class GlobalStart:
         inside the disc, offset across the street by ``N(0, street_lateral_std_m^2)``, headings along
         the street either way plus ``N(0, street_heading_std_deg^2)``."""
         check_positive("radius_m", radius_m)
+        self._tight_frames = 0
         if self.on_streets and heading_halfwidth_rad >= np.pi:
             street = self._street_particles(np.asarray(centre_xy, dtype=float), radius_m, rng)
             if street is not None:
@@ -354,17 +364,21 @@ class GlobalStart:
         """Weight the particles by the frame's walls (and sky, :meth:`sky_columns`, and the streets,
         :meth:`street_log_likelihood`); resample when needed. Returns the image columns used."""
         ll, n_columns = self.log_likelihood(walls, skyline_v)
-        if n_columns == 0:
-            return 0
-        self.log_w = self.log_w + ll + self.street_log_likelihood()
+        if n_columns > 0:
+            self._weigh(ll + self.street_log_likelihood())
+        tight = self._spread_below_handover(self._moments()[1])
+        self._tight_frames = self._tight_frames + 1 if tight else 0
+        return n_columns
+
+    def _weigh(self, log_likelihood: FloatArray) -> None:
+        self.log_w = self.log_w + log_likelihood
         m = np.max(self.log_w)
         if not np.isfinite(m):
             self.log_w = np.full(len(self.particles), -np.log(len(self.particles)))
-            return n_columns
+            return
         self.log_w -= m + np.log(np.exp(self.log_w - m).sum())
         if self.n_effective() < 0.5 * len(self.particles):
             self._resample()
-        return n_columns
 
     def street_log_likelihood(self) -> FloatArray:
         """Per particle ``log((1 - e) exp(-r^2 / 2 s^2) + e)``: ``r`` its distance to the nearest street
@@ -388,7 +402,17 @@ class GlobalStart:
         self.log_w = np.full(n, -np.log(n))
 
     def estimate(self) -> GlobalStartEstimate:
-        """Weighted mean (circular in heading), covariance, convergence flag."""
+        """Weighted mean (circular in heading), covariance, and whether to hand over: the spread below
+        ``handover_std_m`` and ``handover_std_deg`` after each of the last ``handover_frames`` updates."""
+        mean, cov = self._moments()
+        conv = self._spread_below_handover(cov) and self._tight_frames >= self.handover_frames
+        return GlobalStartEstimate(mean, cov, bool(conv), self.n_effective())
+
+    def _spread_below_handover(self, cov: FloatArray) -> bool:
+        pos_std = float(np.sqrt(np.linalg.eigvalsh(cov[:2, :2]).max()))
+        return pos_std < self.handover_std_m and np.rad2deg(np.sqrt(cov[2, 2])) < self.handover_std_deg
+
+    def _moments(self) -> tuple[FloatArray, FloatArray]:
         w = np.exp(self.log_w)
         w = w / w.sum()
         p = self.particles
@@ -397,10 +421,7 @@ class GlobalStart:
         e = p - mean
         e[:, 2] = wrap_angle(e[:, 2])
         cov = (e * w[:, None]).T @ e
-        cov = 0.5 * (cov + cov.T)
-        pos_std = float(np.sqrt(np.linalg.eigvalsh(cov[:2, :2]).max()))
-        conv = pos_std < self.handover_std_m and np.rad2deg(np.sqrt(cov[2, 2])) < self.handover_std_deg
-        return GlobalStartEstimate(mean, cov, bool(conv), self.n_effective())
+        return mean, 0.5 * (cov + cov.T)
 
 
 class StreetDistance:
