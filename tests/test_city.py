@@ -528,6 +528,28 @@ def test_global_start_hands_over_only_after_the_spread_stays_small(karlsruhe):
         GlobalStart(karlsruhe, cam, n_particles=50, handover_frames=0)
 
 
+def test_global_start_hand_over_covariance(karlsruhe):
+    """The EKF starts from the particles' covariance scaled, plus the floor; bad values are refused."""
+    from visnav.localization.global_start import GlobalStart
+    from visnav.pipelines.city import make_rig
+
+    cam = make_rig("paper-small").camera
+    cov = np.diag([0.5, 2.0, 1e-4])
+    cov[0, 1] = cov[1, 0] = 0.3
+    pf = GlobalStart(karlsruhe, cam, n_particles=50, handover_cov_scale=3.0, handover_floor_m=2.0,
+                     handover_floor_deg=1.0)
+    expected = 3.0 * cov + np.diag([4.0, 4.0, np.deg2rad(1.0) ** 2])
+    np.testing.assert_allclose(pf.handover_covariance(cov), expected)
+    default = GlobalStart(karlsruhe, cam, n_particles=50)
+    np.testing.assert_allclose(
+        default.handover_covariance(cov), 2.0 * cov + np.diag([1.0, 1.0, np.deg2rad(2.0) ** 2])
+    )
+    with pytest.raises(ConfigError, match="handover_cov_scale"):
+        GlobalStart(karlsruhe, cam, n_particles=50, handover_cov_scale=0.0)
+    with pytest.raises(ConfigError, match="handover_floor_m"):
+        GlobalStart(karlsruhe, cam, n_particles=50, handover_floor_m=-1.0)
+
+
 def test_street_distance_without_a_usable_street_is_infinite():
     from types import SimpleNamespace
 

@@ -47,7 +47,9 @@ Robotics*, 2005, Table 8.2, "MCL"):
 * **hand-over**: when the particles' position spread (largest std) is below ``handover_std_m`` and the
   heading spread below ``handover_std_deg``, :meth:`estimate` gives the mean and covariance with which the
   EKF (:class:`~visnav.localization.localizer.RoughMapLocalizer`) starts (1.5 m, chosen on Karlsruhe:
-  success 0.45 against 0.35 at 2.5 m; :func:`visnav.pipelines.city.global_once` allows 50 frames).
+  success 0.45 against 0.35 at 2.5 m; :func:`visnav.pipelines.city.global_once` allows 50 frames);
+  the EKF starts from the particles' covariance times ``handover_cov_scale`` plus a floor
+  (:meth:`handover_covariance`; 2 and 1 m / 2 deg, a priori).
   With ``handover_frames`` = K > 1 the spread must have stayed below both for K frames in a row (an
   option, not the paper's: a cloud that has just collapsed is often a few metres off, and the particles
   may move it back before the EKF, which matches few of a city's walls, takes over). Measured on
@@ -101,6 +103,9 @@ class GlobalStart:
     handover_std_m: float = 1.5
     handover_std_deg: float = 4.0
     handover_frames: int = 1
+    handover_cov_scale: float = 2.0
+    handover_floor_m: float = 1.0
+    handover_floor_deg: float = 2.0
     max_range_m: float = 80.0
     likelihood_power: float = 0.1
     on_streets: bool = True
@@ -117,10 +122,18 @@ class GlobalStart:
     def __post_init__(self) -> None:
         if self.n_particles < 10:
             raise ConfigError(f"n_particles ({self.n_particles}) must be >= 10")
+        if not (self.handover_floor_m >= 0 and self.handover_floor_deg >= 0):
+            raise ConfigError(
+                f"handover_floor_m ({self.handover_floor_m}) and handover_floor_deg "
+                f"({self.handover_floor_deg}) must be >= 0"
+            )
         if self.handover_frames < 1:
             raise ConfigError(f"handover_frames ({self.handover_frames}) must be >= 1")
         self._tight_frames = 0
-        for name in ("sigma_d_px", "handover_std_m", "handover_std_deg", "max_range_m", "likelihood_power"):
+        for name in (
+            "sigma_d_px", "handover_std_m", "handover_std_deg", "max_range_m", "likelihood_power",
+            "handover_cov_scale",
+        ):
             check_positive(name, getattr(self, name))
         if not 0.0 < self.outlier < 1.0:
             raise ConfigError(f"outlier ({self.outlier}) must be in (0, 1)")
@@ -407,6 +420,13 @@ class GlobalStart:
         mean, cov = self._moments()
         conv = self._spread_below_handover(cov) and self._tight_frames >= self.handover_frames
         return GlobalStartEstimate(mean, cov, bool(conv), self.n_effective())
+
+    def handover_covariance(self, cov: FloatArray) -> FloatArray:
+        """The covariance the EKF starts from: the particles' ``cov`` times ``handover_cov_scale`` plus
+        ``diag(handover_floor_m^2, handover_floor_m^2, handover_floor_deg^2)`` (the cloud's spread
+        understates its error: the map's own errors are common to all particles)."""
+        floor = np.array([self.handover_floor_m, self.handover_floor_m, np.deg2rad(self.handover_floor_deg)])
+        return np.asarray(cov, dtype=float) * self.handover_cov_scale + np.diag(floor**2)
 
     def _spread_below_handover(self, cov: FloatArray) -> bool:
         pos_std = float(np.sqrt(np.linalg.eigvalsh(cov[:2, :2]).max()))

@@ -711,7 +711,7 @@ def replay_global_start(
                 conv_k, conv_d = k, step["distance_m"]
                 e0 = est.mean - truth
                 handover = float(np.hypot(*e0[:2])), float(abs(np.rad2deg(wrap_angle(e0[2]))))
-                cov = est.cov * 2.0 + np.diag([1.0, 1.0, np.deg2rad(2.0) ** 2])
+                cov = pf.handover_covariance(est.cov)
                 options = {"corner_max_position_std_m": HANDOVER_CORNER_STD_M} | (ekf_options or {})
                 loc = calib.localizer(city.rough, rig, **options)
                 loc.start(est.mean, cov)
