@@ -97,11 +97,12 @@ def run_kitti(
     cam = drive.camera
     calib = CityCalibration.load()
     scale = cam.width_px / 640.0
+    block = 11  # SAD window [px]
     front = StereoFrontEnd(
         cam,
         stereo=SADStereo(
             num_disparities=int(min(256, 16 * np.ceil(cam.fb / 4.0 / 16))),
-            block_size=11,
+            block_size=block,
             uniqueness_ratio=15,
             speckle_window_size=int(100 * scale),
             speckle_range=2,
@@ -121,7 +122,7 @@ def run_kitti(
             disparity_erode_px=13,
             corner_window_px=(3, round(12 * scale)),
         ),
-        corner_wall_px=11.0,  # one SAD window, as in the city front end
+        corner_wall_px=float(block),  # one SAD window, as in the city front end
     )
     loc = RoughMapLocalizer(
         rough,
