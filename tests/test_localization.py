@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from visnav.estimation.models import MeasurementModel
+from visnav.localization.association import Pairing, jcbb
 from visnav.localization.localizer import RoughMapLocalizer
 from visnav.localization.models import CornerModel, VanishingPointModel, WallModel
 from visnav.maps.rough_map import load_example_map
@@ -166,6 +167,41 @@ def test_jcbb_picks_the_right_building_where_greedy_matching_does_not():
     e = joint.pose[:2] - true[:2]
     assert np.hypot(*e) < 0.5
     assert e @ np.linalg.solve(joint.pose_cov[:2, :2], e) < 5.99  # inside the 95% ellipse
+
+
+class _PointFeature:
+    """``z = robot_xy + offset_xy - c``: a map point ``c`` seen in the robot's position (linear)."""
+
+    dim, landmark_dim = 2, 3
+
+    def __init__(self, c):
+        self.c = np.asarray(c, dtype=float)
+
+    def predict(self, robot, landmark):
+        lm = np.zeros(3) if landmark is None else landmark
+        return robot[:2] + lm[:2] - self.c
+
+    def jacobians(self, robot, landmark):
+        return np.hstack([np.eye(2), np.zeros((2, 1))]), np.hstack([np.eye(2), np.zeros((2, 1))])
+
+    def residual(self, z, z_pred):
+        return z - z_pred
+
+    def noise_cov(self):
+        return 0.01 * np.eye(2)
+
+
+def test_jcbb_ranks_only_admissible_candidates_for_its_places():
+    """Four map features nearer the prediction than the true one are vetoed by the geometric test:
+    with ``max_candidates`` 4 they must not take the four places and leave the true feature out."""
+    x0, P0 = np.zeros(6), np.diag([1.0, 1.0, 1e-4, 1e-6, 1e-6, 1e-6])
+    z = np.zeros(2)
+    features = [(0.1 * k, 0.0) for k in range(1, 5)] + [(1.5, 0.0)]  # the last: the true one
+    models = [_PointFeature(c) for c in features]
+    row = [Pairing(0, k, 0, z, lambda pose, m=m: m, "wall") for k, m in enumerate(models)]
+    hyp = jcbb(x0, P0, {0: 3}, [row], max_candidates=4, admissible=lambda p, r: p.feature_id == 4)
+    assert hyp.pairings[0] is not None and hyp.pairings[0].feature_id == 4
+    assert np.allclose(hyp.result.x[:2], [1.5, 0.0], atol=0.05)
 
 
 def test_iterated_update_equals_ekf_for_a_linear_model_and_beats_it_when_nonlinear():

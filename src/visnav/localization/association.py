@@ -282,16 +282,19 @@ def jcbb(
     all its pairings passes ``chi2_gate(gate_probability, dof)``, and bounding by the best number of
     pairings found. Each feature is used at most once. ``admissible(pairing, result)`` (optional) vetoes a
     pairing at the node's iterated solution (e.g. the map wall would be hidden or out of view there).
-    ``max_candidates`` keeps only that many individually compatible pairings per observation (smallest
-    ``D^2`` first), which bounds the branching in cluttered views.
+    ``max_candidates`` keeps only that many individually compatible and admissible pairings per
+    observation (smallest ``D^2`` first), which bounds the branching in cluttered views.
     """
     indiv: list[list[tuple[Pairing, IteratedResult]]] = []
     for cands in candidates:
         row = []
         for p in cands:
             r = iterated_update(x0, P0, slots, [p])
-            if r is not None and r.d2 <= chi2_gate(gate_probability, r.dof):
-                row.append((p, r))
+            if r is None or r.d2 > chi2_gate(gate_probability, r.dof):
+                continue
+            if admissible is not None and not admissible(p, r):
+                continue  # vetoed at its own solution: it must not take a place among the best
+            row.append((p, r))
         row.sort(key=lambda t: t[1].d2)
         indiv.append(row if max_candidates is None else row[:max_candidates])
     n_obs = len(candidates)
