@@ -144,6 +144,34 @@ def test_foot_test_drops_a_floating_region_and_keeps_a_grounded_wall():
         WallExtractor(CAM, max_bottom_height_m=2.0)
 
 
+def test_foot_hidden_by_a_nearer_object_is_not_a_floating_wall():
+    """A facade at 20 m whose lower rows a parked car (at 6 m, 1.8 m high) hides, beside a crown (3-6 m
+    up, at 8 m) with a facade at 20 m behind and below it: with ``hidden_foot_rows`` the foot test keeps
+    the hidden facade and drops the crown; without the exemption the hidden facade floats too."""
+    h, w = 480, 640
+    far, near = CAM.fb / 20.0, CAM.fb / 6.0
+
+    def row(height_m: float, z: float) -> int:
+        return int(round(CAM.cy_px + (1.5 - height_m) * CAM.focal_px / z))
+
+    disp = np.zeros((h, w), np.float32)
+    disp[row(9.0, 20.0) : row(0.0, 20.0), 40:280] = far  # a facade, its foot on the ground
+    disp[row(1.8, 6.0) : row(0.0, 6.0), 20:300] = near  # a parked car in front of it, down to the ground
+    crown = slice(row(6.0, 8.0), row(3.0, 8.0))
+    disp[row(9.0, 20.0) : row(0.0, 20.0), 340:620] = far  # another facade ...
+    disp[crown, 360:600] = CAM.fb / 8.0  # ... with a tree crown in front of it
+    dm = DisparityMap(disp, disp > 0)
+    kwargs = {"camera_height_m": 1.5, "min_height_m": 1.0, "floor_height_m": 2.5, "max_bottom_height_m": 2.0}
+    plain = WallExtractor(CAM, **kwargs).extract(dm)
+    exempt = WallExtractor(CAM, hidden_foot_rows=4, **kwargs).extract(dm)
+    behind_car = [w for w in exempt if w.u_max < 0 and abs(w.alpha - far) < 0.2]
+    crowns = [w for w in exempt if w.u_min > 30 and w.alpha > far + 1.0]
+    assert behind_car and not crowns
+    assert not [w for w in plain if w.u_max < 0 and abs(w.alpha - far) < 0.2]
+    with pytest.raises(ConfigError, match="hidden_foot_rows"):
+        WallExtractor(CAM, hidden_foot_rows=-1)
+
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [

@@ -69,6 +69,10 @@ TABLE1_LABELS = ("initial", "walls", "vanishing point 1", "vanishing point 2", "
 CHI2_95 = {2: 5.991464547107979, 3: 7.814727903251178}
 #: A row "narrows" a std when it lowers it by at least this fraction (the paper's corner row: 3%).
 NARROWING_FRACTION = 0.02
+#: The city and KITTI front ends' foot test (``WallExtractor.max_bottom_height_m`` [m] and
+#: ``hidden_foot_rows``), chosen on Karlsruhe seeds 1-5 (docs/evaluation.md): tree crowns are walls
+#: that float; a facade behind a parked car does not.
+WALL_MAX_FOOT_M, WALL_HIDDEN_FOOT_ROWS = 1.5, 4
 
 
 def make_rig(name: str) -> CampusRig:
@@ -86,6 +90,8 @@ def make_rig(name: str) -> CampusRig:
 def city_frontend(rig: CampusRig, *, pitch_rad: float = 0.0, roll_rad: float = 0.0) -> StereoFrontEnd:
     """The front end with its pixel sizes scaled to the image width (640 px is the reference): disparity
     range down to 4 m, SAD window 11 (7 below 480 px), shortest wall and skyline segment 4% of the width;
+    a wall must stand on the ground (its foot at most ``WALL_MAX_FOOT_M`` up, unless something nearer
+    hides it from below within ``WALL_HIDDEN_FOOT_ROWS`` rows: a parked car; a tree crown floats);
     a corner is kept only where an observed wall ends within one SAD window of it
     (:func:`~visnav.localization.frontend.corners_at_wall_ends`: in a city most jumps of the skyline are
     tree crowns, vehicles and cloud borders)."""
@@ -108,6 +114,8 @@ def city_frontend(rig: CampusRig, *, pitch_rad: float = 0.0, roll_rad: float = 0
         min_disparity_px=2.0 * scale,
         jump_px=1.0,
         min_columns=max(12, round(25 * scale)),
+        max_bottom_height_m=WALL_MAX_FOOT_M,
+        hidden_foot_rows=WALL_HIDDEN_FOOT_ROWS,
         pitch_rad=pitch_rad,
         roll_rad=roll_rad,
     )

@@ -84,7 +84,7 @@ def run_kitti(
     from visnav.eval.tum import write_tum
     from visnav.io import save_json
     from visnav.localization.frontend import StereoFrontEnd
-    from visnav.pipelines.city import CityCalibration
+    from visnav.pipelines.city import WALL_HIDDEN_FOOT_ROWS, WALL_MAX_FOOT_M, CityCalibration
     from visnav.vision.skyline import SkylineDetector
     from visnav.vision.stereo import SADStereo
     from visnav.vision.walls import WallExtractor
@@ -115,6 +115,8 @@ def run_kitti(
             min_disparity_px=2.0 * scale,
             jump_px=1.0,
             min_columns=round(25 * scale),
+            max_bottom_height_m=WALL_MAX_FOOT_M,
+            hidden_foot_rows=WALL_HIDDEN_FOOT_ROWS,
         ),
         skyline=SkylineDetector(
             cam,

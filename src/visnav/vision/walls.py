@@ -169,6 +169,11 @@ class WallExtractor:
     max_bottom_height_m : float or None, default=None
         Step 5: drop walls whose median column foot is higher above the ground [m] (needs
         ``camera_height_m``; None: no test).
+    hidden_foot_rows : int, default=0
+        With ``max_bottom_height_m``: a column whose lowest region pixel rests on something nearer (a
+        disparity larger than the column's by more than ``jump_px`` within this many rows below, e.g. a
+        parked car in front of a facade) counts as standing on the ground, its foot being hidden; a
+        floating region (a tree crown) has only farther things or sky below it. 0: no exemption.
     pitch_rad, roll_rad : float, default=0
         Tilt of the head (:class:`~visnav.vision.stereo.CameraTilt`): the height cut is made in the level
         frame and each column sample is brought to the level camera before the line fit (``extract``'s
@@ -196,6 +201,7 @@ class WallExtractor:
         column_correlation_px: float = 9.0,
         disparity_bias_px: float = 0.1,
         max_bottom_height_m: float | None = None,
+        hidden_foot_rows: int = 0,
         pitch_rad: float = 0.0,
         roll_rad: float = 0.0,
     ) -> None:
@@ -217,6 +223,7 @@ class WallExtractor:
         self.column_correlation_px = column_correlation_px
         self.disparity_bias_px = disparity_bias_px
         self.max_bottom_height_m = max_bottom_height_m
+        self.hidden_foot_rows = hidden_foot_rows
         self.pitch_rad = pitch_rad
         self.roll_rad = roll_rad
         self._check()
@@ -243,6 +250,8 @@ class WallExtractor:
                 raise ConfigError(f"{name} ({getattr(self, name)}) must be >= 1")
         if self.min_columns < 3:
             raise ConfigError(f"min_columns ({self.min_columns}) must be >= 3")
+        if int(self.hidden_foot_rows) < 0:
+            raise ConfigError(f"hidden_foot_rows ({self.hidden_foot_rows}) must be >= 0")
         if self.max_gap_px < 1:
             raise ConfigError(f"max_gap_px ({self.max_gap_px}) must be >= 1")
 
@@ -322,6 +331,8 @@ class WallExtractor:
                 disparity.disparity[sl], labels[sl] == region, sl[0].start, sl[1].start
             )
             foot = self._foot_height(cols, bottom, dcol, tilt)
+            if self.hidden_foot_rows > 0 and cols.size:
+                foot[self._foot_hidden(disparity, cols, bottom, dcol)] = 0.0
             if not tilt.is_level and cols.size:
                 u_l, _, d_l = tilt.to_level(self.camera, cols, 0.5 * (top + bottom), dcol)
                 order = np.argsort(u_l)
@@ -342,6 +353,18 @@ class WallExtractor:
         if self.max_bottom_height_m is None or self.camera_height_m is None:
             return np.zeros(cols.size)
         return self.camera_height_m + tilt.height_above_camera_m(self.camera, cols, bottom, dcol)
+
+    def _foot_hidden(
+        self, disparity: DisparityMap, cols: NDArray[np.int64], bottom: NDArray[np.int64], dcol: FloatArray
+    ) -> NDArray[np.bool_]:
+        """Columns whose lowest region pixel rests on something nearer: within ``hidden_foot_rows``
+        rows below it, a valid disparity above the column's by more than ``jump_px``."""
+        d, valid = disparity.disparity, disparity.valid
+        rows = bottom[None, :] + np.arange(1, self.hidden_foot_rows + 1)[:, None]  # (k, n)
+        inside = rows < d.shape[0]
+        rows = np.minimum(rows, d.shape[0] - 1)
+        below = np.where(valid[rows, cols[None, :]] & inside, d[rows, cols[None, :]], -np.inf)
+        return np.any(below > dcol[None, :] + self.jump_px, axis=0)
 
     def _column_samples(
         self, d: NDArray[np.float32], inside: NDArray[np.bool_], row0: int, col0: int
