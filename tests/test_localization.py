@@ -204,20 +204,6 @@ def test_jcbb_ranks_only_admissible_candidates_for_its_places():
     assert np.allclose(hyp.result.x[:2], [1.5, 0.0], atol=0.05)
 
 
-def test_a_wall_observed_beyond_the_predicted_range_gets_no_candidates():
-    """Map walls are predicted out to ``max_range_m``; a wall observed farther has no true partner."""
-    from visnav.vision.walls import WallObservation
-
-    loc = RoughMapLocalizer(load_example_map(), CAM, max_range_m=30.0)
-    loc.start(np.array([-2.0, -14.0, np.deg2rad(140.0)]), np.diag([4.0, 4.0, 0.01]))
-
-    def seen_at(range_m: float) -> WallObservation:
-        return WallObservation(CAM.fb / range_m, 0.0, 0.01 * np.eye(2), -60.0, 60.0, 120)
-
-    near, far = loc.frame_candidates([seen_at(10.0), seen_at(40.0)], (), ())["wall"]
-    assert far == [] and len(near) > 0
-
-
 def test_iterated_update_equals_ekf_for_a_linear_model_and_beats_it_when_nonlinear():
     from visnav.localization.association import Pairing, iterated_update
 

@@ -122,8 +122,7 @@ class RoughMapLocalizer:
     gate_probability : float, default=0.99
         Chi-square gate of the matching.
     max_range_m : float, default=80
-        Features farther than this are not predicted, and a wall observed farther than this (at the
-        middle of its span) is not paired: only a wrong map wall could be its partner.
+        Features farther than this are not predicted.
     hypothesis_std_m : float, default=3
         Above this prior position std, walls are matched by hypothesis testing (see :meth:`update_walls`).
     wall_cov_scale, vp_var_scale, corner_cov_scale : float, default=1.6, 1.5, 1.1
@@ -505,9 +504,6 @@ class RoughMapLocalizer:
             z = np.array([obs.alpha, obs.beta], dtype=float)
             cov = np.asarray(obs.cov, dtype=float)
             row = []
-            if self._observed_range_m(obs) > self.max_range_m:
-                out["wall"].append(row)
-                continue
             for w in rough:
                 wc = self._wall_candidate(w, z, cov, cam)
                 row.append(Pairing(i, wc.feature_id, wc.building, wc.z, wc.make, "wall"))
@@ -548,11 +544,6 @@ class RoughMapLocalizer:
                     for row in out[kind]
                 ]
         return out
-
-    def _observed_range_m(self, obs: Any) -> float:
-        """Range of a wall observation at the middle of its span, ``f b / d`` [m] (inf: no disparity)."""
-        d = obs.alpha + obs.beta * 0.5 * (obs.u_min + obs.u_max)
-        return float(self.camera.fb / d) if d > 0 else np.inf
 
     def _substate(self, buildings: Sequence[int]) -> tuple[FloatArray, FloatArray, dict[int, int]]:
         """Dense ``(x0, P0)`` of the robot and the offset blocks of ``buildings`` (map prior if new)."""
