@@ -331,11 +331,14 @@ def test_corners_are_kept_only_where_a_wall_of_their_building_ends():
 
 
 def test_city_and_paper_front_ends_apply_the_corner_rule_as_documented():
-    """The city front end keeps corners at wall ends within one SAD window; the paper's keeps all."""
+    """The city front end keeps corners at wall ends within one SAD window and drops floating walls (the
+    foot rows scaled with the width); the paper's keeps all."""
     from visnav.localization.frontend import StereoFrontEnd
     from visnav.pipelines.city import city_frontend, make_rig
 
-    for rig_name, window in (("paper-small", 7.0), ("paper", 11.0), ("kitti", 11.0)):
+    for rig_name, window, rows in (("paper-small", 7.0, 4), ("paper", 11.0, 8), ("kitti", 11.0, 16)):
         front = city_frontend(make_rig(rig_name))
         assert front.corner_wall_px == window == front.stereo.block_size
+        assert front.walls.max_bottom_height_m == 1.5 and front.walls.hidden_foot_rows == rows
     assert StereoFrontEnd(CAM).corner_wall_px is None
+    assert StereoFrontEnd(CAM).walls.max_bottom_height_m is None

@@ -70,9 +70,14 @@ CHI2_95 = {2: 5.991464547107979, 3: 7.814727903251178}
 #: A row "narrows" a std when it lowers it by at least this fraction (the paper's corner row: 3%).
 NARROWING_FRACTION = 0.02
 #: The city and KITTI front ends' foot test (``WallExtractor.max_bottom_height_m`` [m] and
-#: ``hidden_foot_rows``), chosen on Karlsruhe seeds 1-5 (docs/evaluation.md): tree crowns are walls
-#: that float; a facade behind a parked car does not.
+#: ``hidden_foot_rows`` at 320 px wide, scaled with the width), chosen on Karlsruhe seeds 1-5 at
+#: 320 x 240 (docs/evaluation.md): tree crowns are walls that float; a facade behind a parked car does not.
 WALL_MAX_FOOT_M, WALL_HIDDEN_FOOT_ROWS = 1.5, 4
+
+
+def hidden_foot_rows(width_px: int) -> int:
+    """:data:`WALL_HIDDEN_FOOT_ROWS` for an image ``width_px`` wide (chosen at 320 px)."""
+    return max(1, round(WALL_HIDDEN_FOOT_ROWS * width_px / 320.0))
 
 
 def make_rig(name: str) -> CampusRig:
@@ -91,7 +96,7 @@ def city_frontend(rig: CampusRig, *, pitch_rad: float = 0.0, roll_rad: float = 0
     """The front end with its pixel sizes scaled to the image width (640 px is the reference): disparity
     range down to 4 m, SAD window 11 (7 below 480 px), shortest wall and skyline segment 4% of the width;
     a wall must stand on the ground (its foot at most ``WALL_MAX_FOOT_M`` up, unless something nearer
-    hides it from below within ``WALL_HIDDEN_FOOT_ROWS`` rows: a parked car; a tree crown floats);
+    hides it from below within :func:`hidden_foot_rows` rows: a parked car; a tree crown floats);
     a corner is kept only where an observed wall ends within one SAD window of it
     (:func:`~visnav.localization.frontend.corners_at_wall_ends`: in a city most jumps of the skyline are
     tree crowns, vehicles and cloud borders)."""
@@ -115,7 +120,7 @@ def city_frontend(rig: CampusRig, *, pitch_rad: float = 0.0, roll_rad: float = 0
         jump_px=1.0,
         min_columns=max(12, round(25 * scale)),
         max_bottom_height_m=WALL_MAX_FOOT_M,
-        hidden_foot_rows=WALL_HIDDEN_FOOT_ROWS,
+        hidden_foot_rows=hidden_foot_rows(rig.width_px),
         pitch_rad=pitch_rad,
         roll_rad=roll_rad,
     )

@@ -84,7 +84,7 @@ def run_kitti(
     from visnav.eval.tum import write_tum
     from visnav.io import save_json
     from visnav.localization.frontend import StereoFrontEnd
-    from visnav.pipelines.city import WALL_HIDDEN_FOOT_ROWS, WALL_MAX_FOOT_M, CityCalibration
+    from visnav.pipelines.city import WALL_MAX_FOOT_M, CityCalibration, hidden_foot_rows
     from visnav.vision.skyline import SkylineDetector
     from visnav.vision.stereo import SADStereo
     from visnav.vision.walls import WallExtractor
@@ -116,7 +116,7 @@ def run_kitti(
             jump_px=1.0,
             min_columns=round(25 * scale),
             max_bottom_height_m=WALL_MAX_FOOT_M,
-            hidden_foot_rows=WALL_HIDDEN_FOOT_ROWS,
+            hidden_foot_rows=hidden_foot_rows(cam.width_px),
         ),
         skyline=SkylineDetector(
             cam,

@@ -331,7 +331,7 @@ class WallExtractor:
                 disparity.disparity[sl], labels[sl] == region, sl[0].start, sl[1].start
             )
             foot = self._foot_height(cols, bottom, dcol, tilt)
-            if self.hidden_foot_rows > 0 and cols.size:
+            if self.hidden_foot_rows > 0 and self.max_bottom_height_m is not None and cols.size:
                 foot[self._foot_hidden(disparity, cols, bottom, dcol)] = 0.0
             if not tilt.is_level and cols.size:
                 u_l, _, d_l = tilt.to_level(self.camera, cols, 0.5 * (top + bottom), dcol)
