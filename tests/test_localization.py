@@ -122,6 +122,8 @@ def test_table1_scenario_from_pixels_reaches_the_papers_std():
     assert all(np.all(b <= a + 1e-12) for a, b in zip(stds, stds[1:], strict=False))  # information only adds
     assert res.counts["wall"][0] >= 2 and res.counts["corner"][0] >= 1
     assert res.inside_95
+    # each row is recorded right after its own update: the paired corner narrows the std along the wall
+    assert stds[4][1] < 0.9 * stds[3][1]
 
 
 # ----------------------------------------------------------------------------- joint association

@@ -132,19 +132,23 @@ def table1_scenario(
     vps = sorted(feats.vanishing_points, key=lambda v: -(v.segment.u1 - v.segment.u0))[:2]
     if association == "jcbb":
         a = loc.associate(feats.walls, vps, feats.corners)
-        ups = [
-            loc.apply("wall", a.walls, start=a.solution),
-            loc.apply("vanishing_point", a.vanishing_points[:1]),
-            loc.apply("vanishing_point", a.vanishing_points[1:2]),
-            loc.apply("corner", a.corners, start=a.solution),
-        ]
+        rows = (
+            lambda: loc.apply("wall", a.walls, start=a.solution),
+            lambda: loc.apply("vanishing_point", a.vanishing_points[:1]),
+            lambda: loc.apply("vanishing_point", a.vanishing_points[1:2]),
+            lambda: loc.apply("corner", a.corners, start=a.solution),
+        )
     else:
-        ups = [loc.update_walls(feats.walls)]
-        ups += [loc.update_vanishing_points(vps[k : k + 1]) for k in (0, 1)]
-        ups += [loc.update_corners(feats.corners)]
-    for key, label, up in zip(
-        ("wall", "vanishing_point_1", "vanishing_point_2", "corner"), TABLE1_LABELS[1:], ups, strict=True
+        rows = (
+            lambda: loc.update_walls(feats.walls),
+            lambda: loc.update_vanishing_points(vps[:1]),
+            lambda: loc.update_vanishing_points(vps[1:2]),
+            lambda: loc.update_corners(feats.corners),
+        )
+    for key, label, fuse in zip(
+        ("wall", "vanishing_point_1", "vanishing_point_2", "corner"), TABLE1_LABELS[1:], rows, strict=True
     ):
+        up = fuse()  # each row is recorded right after its own update
         counts[key] = (up.n_matched, up.n_observed)
         loc.mark(label)
     e = loc.pose[:2] - true[:2]
