@@ -106,6 +106,10 @@ class _Candidate:
     make: Callable[[FloatArray], MeasurementModel]
 
 
+#: The rows of the paper's Table 1 after the prior, in order (:meth:`RoughMapLocalizer.fuse_in_rows`).
+TABLE1_ROW_KEYS = ("wall", "vanishing_point_1", "vanishing_point_2", "corner")
+
+
 @dataclass
 class RoughMapLocalizer:
     """Pose tracking on a :class:`~visnav.maps.rough_map.RoughMap` from stereo features.
@@ -213,6 +217,42 @@ class RoughMapLocalizer:
         rec = self._record(label)
         self.history.append(rec)
         return rec
+
+    def fuse_in_rows(
+        self,
+        walls: Sequence[Any],
+        vps: Sequence[Any],
+        corners: Sequence[Any],
+        labels: Sequence[str],
+        *,
+        joint: bool = True,
+    ) -> dict[str, tuple[int, int]]:
+        """Table 1's order: the walls, the first and the second vanishing point (``vps[:2]``) and the
+        corners of one view, fused one after the other, :attr:`history` marked after each under
+        ``labels`` (four). ``joint``: associated together (:meth:`associate`) and fused from the joint
+        solution; else each type matched on its own (the paper's matching). Returns ``(matched,
+        observed)`` per row key (``wall``, ``vanishing_point_1``, ``vanishing_point_2``, ``corner``)."""
+        if joint:
+            a = self.associate(walls, vps, corners)
+            steps: tuple[Callable[[], FeatureUpdate], ...] = (
+                lambda: self.apply("wall", a.walls, start=a.solution),
+                lambda: self.apply("vanishing_point", a.vanishing_points[:1]),
+                lambda: self.apply("vanishing_point", a.vanishing_points[1:2]),
+                lambda: self.apply("corner", a.corners, start=a.solution),
+            )
+        else:
+            steps = (
+                lambda: self.update_walls(walls),
+                lambda: self.update_vanishing_points(vps[:1]),
+                lambda: self.update_vanishing_points(vps[1:2]),
+                lambda: self.update_corners(corners),
+            )
+        counts = {}
+        for key, label, fuse in zip(TABLE1_ROW_KEYS, labels, steps, strict=True):
+            up = fuse()  # each row is recorded right after its own update
+            counts[key] = (up.n_matched, up.n_observed)
+            self.mark(label)
+        return counts
 
     def predict(self, v_mps: float, omega_radps: float, dt_s: float) -> None:
         self._filter().predict(self.motion, [v_mps, omega_radps], dt_s)

@@ -521,18 +521,7 @@ def table1_once(
     loc = calib.localizer(city.rough, rig)
     loc.start(mean0, P0, TABLE1_LABELS[0])
     vps = sorted(f.vanishing_points, key=lambda v: -(v.segment.u1 - v.segment.u0))[:2]
-    a = loc.associate(f.walls, vps, f.corners)
-    rows = (
-        ("wall", lambda: loc.apply("wall", a.walls, start=a.solution)),
-        ("vanishing_point_1", lambda: loc.apply("vanishing_point", a.vanishing_points[:1])),
-        ("vanishing_point_2", lambda: loc.apply("vanishing_point", a.vanishing_points[1:2])),
-        ("corner", lambda: loc.apply("corner", a.corners, start=a.solution)),
-    )
-    matches = {}
-    for (key, fuse), label in zip(rows, TABLE1_LABELS[1:], strict=True):
-        up = fuse()  # each row is recorded right after its own update
-        matches[key] = (up.n_matched, up.n_observed)
-        loc.mark(label)
+    matches = loc.fuse_in_rows(f.walls, vps, f.corners, TABLE1_LABELS[1:])
     stds = np.array([[r.std[0], r.std[1], np.rad2deg(r.std[2])] for r in loc.history])
     errs = []
     for r in loc.history:

@@ -128,29 +128,8 @@ def table1_scenario(
     mean0 = rng.multivariate_normal(true, P0) if prior_mean is None else np.asarray(prior_mean, dtype=float)
     loc = RoughMapLocalizer(rough, rig.camera)
     loc.start(mean0, P0, TABLE1_LABELS[0])
-    counts = {}
     vps = sorted(feats.vanishing_points, key=lambda v: -(v.segment.u1 - v.segment.u0))[:2]
-    if association == "jcbb":
-        a = loc.associate(feats.walls, vps, feats.corners)
-        rows = (
-            lambda: loc.apply("wall", a.walls, start=a.solution),
-            lambda: loc.apply("vanishing_point", a.vanishing_points[:1]),
-            lambda: loc.apply("vanishing_point", a.vanishing_points[1:2]),
-            lambda: loc.apply("corner", a.corners, start=a.solution),
-        )
-    else:
-        rows = (
-            lambda: loc.update_walls(feats.walls),
-            lambda: loc.update_vanishing_points(vps[:1]),
-            lambda: loc.update_vanishing_points(vps[1:2]),
-            lambda: loc.update_corners(feats.corners),
-        )
-    for key, label, fuse in zip(
-        ("wall", "vanishing_point_1", "vanishing_point_2", "corner"), TABLE1_LABELS[1:], rows, strict=True
-    ):
-        up = fuse()  # each row is recorded right after its own update
-        counts[key] = (up.n_matched, up.n_observed)
-        loc.mark(label)
+    counts = loc.fuse_in_rows(feats.walls, vps, feats.corners, TABLE1_LABELS[1:], joint=association == "jcbb")
     e = loc.pose[:2] - true[:2]
     inside = bool(e @ np.linalg.solve(loc.pose_cov[:2, :2], e) <= CHI2_95_2DOF)
     return Table1Result(true, list(loc.history), counts, inside, (left, right))
