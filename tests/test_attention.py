@@ -205,7 +205,7 @@ def test_expected_entropy_without_the_stacked_states(learnt):
     idx = np.arange(len(m.actions))
     raw = sel._raw_log_kernel({0: m.states[0][3]}, idx)
     stacked = sel._expected_raw(raw, idx, 1, [1, 2])
-    sel._stacked = None
+    sel._wide = None
     assert np.allclose(sel._expected_raw(raw, idx, 1, [1, 2]), stacked, rtol=1e-12)
 
 

@@ -43,6 +43,7 @@ Modes (``mode``):
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -64,9 +65,9 @@ _EPS = 1e-12
 
 
 def entropy(p: FloatArray) -> float:
-    """``-sum p log p`` [nats] of a probability vector."""
-    p = np.asarray(p, dtype=float)
-    return float(-np.sum(p * np.log(np.maximum(p, _EPS))))
+    """``-sum p log p`` [nats] of a probability vector (one term per action: a Python sum is several
+    times cheaper than NumPy's calls for a handful of entries, and this runs several times a step)."""
+    return -math.fsum(x * math.log(max(x, _EPS)) for x in np.asarray(p, dtype=float).ravel().tolist())
 
 
 @dataclass(frozen=True)
@@ -212,15 +213,14 @@ class AttentionSelector:
         self._by_subset = np.argsort(model.subsets, kind="stable")
         self._subset_starts = np.searchsorted(model.subsets[self._by_subset], np.arange(model.n_subsets))
         self._dims = np.array([s.shape[1] for s in model.states])
-        # every instance's substates in bandwidth units s / h_i and their squared norms, stacked
-        # (n_extractors, N, d) when the extractors' d are equal, so that the expected entropies gather
-        # all candidates in one indexing
+        # every instance's substates in bandwidth units s / h_i and their squared norms; side by side
+        # (N, n_extractors, d) when the extractors' d are equal, so that the expected entropies gather
+        # the voters' rows of every candidate in one take
         self._scaled = [st / h for st, h in zip(model.states, model.bandwidths, strict=True)]
         self._scaled_sq = [np.einsum("nd,nd->n", st, st) for st in self._scaled]
         same_dim = len(set(self._dims.tolist())) == 1
-        self._stacked = np.stack(self._scaled) if same_dim else None
-        self._stacked_sq = np.stack(self._scaled_sq) if same_dim else None
-        self._loo_masks: dict[tuple[int, int], FloatArray] = {}
+        self._wide = np.ascontiguousarray(np.stack(self._scaled, axis=1)) if same_dim else None
+        self._wide_sq = np.ascontiguousarray(np.stack(self._scaled_sq, axis=1)) if same_dim else None
         self._ranking: dict[tuple[int, ...], FloatArray] = {}
         self._priors: dict[int, tuple[IntArray, FloatArray, IntArray]] = {}
         self._instance_sets: dict[tuple[int, ...], IntArray] = {}
@@ -232,10 +232,20 @@ class AttentionSelector:
 
     # ---------------------------------------------------------------- pieces
     def _sq_kernel(self, i: int, s: FloatArray, idx: IntArray | None = None) -> FloatArray:
-        """``-|s - s_i^u|^2 / 2 h_i^2`` for the instances ``idx`` (all when None)."""
-        states = self.model.states[i] if idx is None else self.model.states[i][idx]
-        diff = states - s
-        return np.einsum("ij,ij->i", diff, diff) * (-0.5 / self.model.bandwidths[i] ** 2)
+        """``-|s - s_i^u|^2 / 2 h_i^2`` for the instances ``idx`` (all when None), expanded in
+        bandwidth units as ``-(|u|^2 - 2 u.x + |x|^2) / 2`` with the instances' ``|u|^2`` cached (one
+        matrix-vector product instead of an (N, d) difference; clipped at 0 against round-off)."""
+        x = np.asarray(s, dtype=float) / self.model.bandwidths[i]
+        scaled, sq = self._scaled[i], self._scaled_sq[i]
+        if idx is not None:
+            scaled, sq = scaled[idx], sq[idx]
+        out = scaled @ x
+        out *= 2.0
+        out -= sq
+        out -= float(x @ x)
+        np.minimum(out, 0.0, out=out)
+        out *= 0.5
+        return out
 
     def _raw_log_kernel(self, observed: dict[int, FloatArray], idx: IntArray) -> FloatArray:
         """``-sum_i |s_i - s_i^u|^2 / 2 h_i^2`` over the observed extractors, for instances ``idx``."""
@@ -343,44 +353,42 @@ class AttentionSelector:
             voters = (
                 np.argpartition(-raw_idx, n_vote - 1)[:n_vote] if n_vote < len(idx) else np.arange(len(idx))
             )
-            voters = voters[np.argsort(-raw_idx[voters], kind="stable")]
-            w = np.exp(
-                (raw_idx[voters] - raw_idx[voters[0]]) / scale2
-            )  # weights after the candidate's widening
+            r = raw_idx[voters]
+            order = np.argsort(-r, kind="stable")
+            voters, r = voters[order], r[order]
+            log_w = (r - r[0]) / scale2  # weights after the candidate's widening
         else:
             voters = np.random.default_rng(len(idx)).permutation(len(idx))[:n_vote]
-            w = np.ones(n_vote)
+            log_w = np.zeros(n_vote)
         sub = idx[voters]  # the outcomes are the first t (largest weight)
-        if self._stacked is not None:
-            cand = np.asarray(candidates)[:, None]
-            S, sq = self._stacked[cand, sub], self._stacked_sq[cand, sub]  # (C, M, d), (C, M)
+        cand = np.asarray(candidates)
+        if self._wide is not None:
+            S = self._wide[sub][:, cand].transpose(1, 0, 2)  # (C, M, d)
+            sq = self._wide_sq[sub][:, cand].T  # (C, M)
         else:
             S = np.stack([self._scaled[c][sub] for c in candidates])
             sq = np.stack([self._scaled_sq[c][sub] for c in candidates])
-        # log K_c(s^u - s^v) = -|s^u - s^v|^2 / 2 (c h)^2 of voter u for outcome v, in bandwidth units
-        G = S[:, :t] @ S.transpose(0, 2, 1)  # (C, T, M)
-        G *= 2.0
-        G -= sq[:, :t, None]
-        G -= sq[:, None, :]
+        # log w_u K_c(s^u - s^v) = log w_u - |s^u - s^v|^2 / 2 (c h)^2 of voter u for outcome v, in
+        # bandwidth units, built in place: (C, T, M) arrays are the cost here, so each is passed over
+        # once per term; it is <= log w_u <= 0 (the clip only removes round-off)
+        k = 0.5 / scale2
+        G = np.matmul((2.0 * k) * S[:, :t], S.transpose(0, 2, 1))  # (C, T, M)
+        G += (log_w - k * sq)[:, None, :]
+        G -= (k * sq[:, :t])[:, :, None]
         np.minimum(G, 0.0, out=G)
-        G *= 0.5 / scale2
+        diag = np.arange(t)
+        G[:, diag, diag] = -np.inf  # s^v does not vote for itself
         joint = np.exp(G, out=G)
-        joint *= w * self._loo_mask(t, n_vote)  # w_u K_c, and s^v does not vote for itself
-        sw = np.maximum(joint.sum(axis=2), 1e-300)
+        counts = joint @ self._onehot[sub]  # (C, T, A)
+        sw = np.maximum(counts.sum(axis=2), 1e-300)  # the one-hot rows sum to one
         n_eff = sw * sw / np.maximum(np.einsum("ctm,ctm->ct", joint, joint), 1e-300)
-        p = self._tempered(joint @ self._onehot[sub], sw, n_eff, self._prior(idx))  # (C, T, A)
-        h = -np.sum(p * np.log(np.maximum(p, _EPS)), axis=2)  # (C, T)
-        wt = w[:t] / w[:t].sum()
+        p = self._tempered(counts, sw, n_eff, self._prior(idx))  # (C, T, A)
+        h = -np.einsum("cta,cta->ct", p, np.log(np.maximum(p, _EPS)))  # (C, T)
+        wt = np.exp(log_w[:t])
+        wt /= wt.sum()
         if self.change_threshold > 0:
             self._last_change = (np.argmax(p, axis=2) != self._current_action) @ wt
         return h @ wt
-
-    def _loo_mask(self, t: int, m: int) -> FloatArray:
-        """``(t, m)`` ones with zeros on the diagonal (leave-one-out), cached."""
-        mask = self._loo_masks.get((t, m))
-        if mask is None:
-            mask = self._loo_masks[(t, m)] = 1.0 - np.eye(t, m)
-        return mask
 
     # ----------------------------------------------------------------- loop
     def step(self, image: NDArray[np.uint8]) -> StepResult:
