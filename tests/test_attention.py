@@ -198,6 +198,25 @@ def test_budget_caps_the_extractors_computed(learnt):
         AttentionSelector(m, max_extractors=m.n_extractors + 1)
 
 
+def test_floor_makes_a_confident_step_compute_more(learnt):
+    """``min_extractors`` keeps selecting below ``H_th`` until that many are computed, in the same
+    order the loop would have taken; the default (0) is the paper's rule."""
+    _, _, m, _ = learnt
+    images, _ = _synthetic_episode(np.random.default_rng(14), n=30)
+    paper = AttentionSelector(m, entropy_threshold=5.0)  # above any entropy: nothing to compute
+    one = AttentionSelector(m, entropy_threshold=5.0, min_extractors=1)
+    two = AttentionSelector(m, entropy_threshold=5.0, min_extractors=2)
+    assert all(paper.step(im).selected == () for im in images)
+    one_steps, two_steps = [one.step(im) for im in images], [two.step(im) for im in images]
+    assert all(len(s.selected) == 1 for s in one_steps)
+    assert all(len(s.selected) == 2 for s in two_steps)
+    assert [s.selected[0] for s in two_steps] == [s.selected[0] for s in one_steps]
+    with pytest.raises(ConfigError, match="min_extractors"):
+        AttentionSelector(m, min_extractors=-1)
+    with pytest.raises(ConfigError, match="min_extractors"):
+        AttentionSelector(m, min_extractors=3, max_extractors=2)
+
+
 def test_expected_entropy_without_the_stacked_states(learnt):
     """Extractors of unequal dimension cannot be stacked: the per-extractor path gives the same."""
     _, _, m, _ = learnt

@@ -16,7 +16,8 @@ Seed 000, third paper, "Feature Extractor Selection": at every step the robot
    instance set; after the first pick they are computed for a ``shortlist`` of the remaining
    extractors, those best on ``C_U`` (by default all of them);
    optionally (``gain_threshold``) the loop also stops when no extractor is expected to lower
-   the entropy by that much, and (``max_extractors``) computes at most that many per step;
+   the entropy by that much, and (``max_extractors``) computes at most that many per step, and
+   (``min_extractors``) goes on below ``H_th`` until that many are computed;
 4. acts with ``argmax_a P_C(a | S_o)``.
 
 Extractors are run lazily: only those chosen are computed, each timed (``StepResult.extractor_s``),
@@ -136,6 +137,12 @@ class AttentionSelector:
         Stop selecting, too, once something is observed, when no extractor of the shortlist is
         expected to change the decision ``argmax P_C(a | S_o)`` with at least this probability (the
         same outcomes as the expected entropy; 0: the paper's rule alone).
+    min_extractors : int, default=0
+        ``"select"`` computes at least this many extractors per step, even once the entropy is below
+        ``H_th`` (our choice, not the paper's: 0 is the paper's rule, where a step whose instance set
+        is already decided computes nothing). A posterior on one extractor's
+        substate can be confident where every extractor together is not (closed-loop states away from
+        the expert's, ``docs/evaluation.md``).
     max_extractors : int or None, default=None
         ``"select"`` computes at most this many extractors per step (our choice, not the paper's:
         a budget); once it is reached the loop goes on only with those already computed (on
@@ -165,6 +172,7 @@ class AttentionSelector:
         shortlist: int = 10,
         gain_threshold: float = 0.0,
         change_threshold: float = 0.0,
+        min_extractors: int = 0,
         max_extractors: int | None = None,
         subset: Sequence[int] | None = None,
         random_size: float | None = None,
@@ -181,6 +189,8 @@ class AttentionSelector:
         if not prior_weight > 0:
             raise ConfigError(f"prior_weight ({prior_weight!r}) must be > 0")
         n = model.n_extractors
+        if not 0 <= min_extractors <= (n if max_extractors is None else max_extractors):
+            raise ConfigError(f"min_extractors ({min_extractors!r}) must be in [0, max_extractors or {n}]")
         if max_extractors is not None and not 1 <= max_extractors <= n:
             raise ConfigError(f"max_extractors ({max_extractors!r}) must be in [1, {n}] or None")
         if mode == "random" and (random_size is None or not 1.0 <= random_size <= n):
@@ -200,6 +210,7 @@ class AttentionSelector:
         self.shortlist = shortlist
         self.gain_threshold = gain_threshold
         self.change_threshold = change_threshold
+        self.min_extractors = min_extractors
         self.max_extractors = max_extractors
         self._current_action = -1
         self._last_change = np.zeros(0)
@@ -440,7 +451,7 @@ class AttentionSelector:
         p = self._posterior_raw(raw[idx], idx, 0)
         entropies = [entropy(p)]
         budget = m.n_extractors if self.max_extractors is None else self.max_extractors
-        while entropies[-1] >= self.entropy_threshold:
+        while entropies[-1] >= self.entropy_threshold or len(order) < self.min_extractors:
             pool = range(m.n_extractors) if len(order) < budget else order  # only those computed
             remaining = [i for i in pool if i not in observed]
             if not remaining:

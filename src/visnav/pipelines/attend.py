@@ -88,6 +88,7 @@ class AttendSettings:
     history: int = 5
     count_threshold: int = 0
     shortlist: int = 10
+    min_extractors: int = 0
     max_extractors: int | None = None
     support_radius: float = 2.0
     gain_threshold: float = 0.0
@@ -168,6 +169,7 @@ VARIANT_OPTIONS: dict[str, type] = {
     "support_radius": float,
     "prior_weight": float,
     "shortlist": int,
+    "min_extractors": int,
     "max_extractors": int,
     "n_expect": int,
     "n_voters": int,
@@ -374,6 +376,7 @@ def _selector(model: AttentionModel, settings: AttendSettings, mode: str, **kw) 
         "history": settings.history,
         "count_threshold": settings.count_threshold,
         "shortlist": settings.shortlist,
+        "min_extractors": settings.min_extractors,
         "max_extractors": settings.max_extractors,
         "support_radius": settings.support_radius,
         "gain_threshold": settings.gain_threshold,
