@@ -110,6 +110,11 @@ class _Candidate:
 TABLE1_ROW_KEYS = ("wall", "vanishing_point_1", "vanishing_point_2", "corner")
 
 
+def _direction_key(w: MapWall) -> int:
+    """A wall's direction modulo pi, in whole degrees (a wall and its reverse share a vanishing point)."""
+    return int(round(np.rad2deg(w.theta_b_rad % np.pi))) % 180
+
+
 @dataclass
 class RoughMapLocalizer:
     """Pose tracking on a :class:`~visnav.maps.rough_map.RoughMap` from stereo features.
@@ -550,7 +555,7 @@ class RoughMapLocalizer:
             out["wall"].append(row)
         seen: dict[tuple[int, int], MapWall] = {}
         for w in rough:  # one VP candidate per building and wall direction (mod pi)
-            key = (w.building, int(round(np.rad2deg(w.theta_b_rad % np.pi))) % 180)
+            key = (w.building, _direction_key(w))
             if key not in seen or w.length_m > seen[key].length_m:  # the longest: the surest direction
                 seen[key] = w
         for i, obs in enumerate(vps):
@@ -623,9 +628,10 @@ class RoughMapLocalizer:
 
         Walls (most inliers first) and corners are associated together by joint compatibility
         (:func:`visnav.localization.association.jcbb`), each node solved by the iterated EKF from the
-        prior. A vanishing point comes from the roof edge above a wall, so it is then paired with the
-        map wall of the wall observation under its skyline segment (else any paired building's
-        walls), gated at the joint solution, nearest first.
+        prior. A vanishing point comes from the roof edge above a wall, so it is then paired with a
+        paired building's map wall of the direction of the wall observation under its skyline
+        segment; with no paired wall observation under it, with a map wall that the joint solution's
+        pose predicts under it (in view, not hidden); gated at the joint solution, nearest first.
         """
         cands = self.frame_candidates(walls, vps, corners)
         by_support = np.argsort([-getattr(w, "n_inliers", 0) for w in walls], kind="stable")
@@ -756,6 +762,7 @@ class RoughMapLocalizer:
         base = [p for p in hyp.pairings if p is not None]
         buildings = {p.building for p in paired}
         walls_of = {w.wall_id: w for w in self.rough_map.walls}
+        predicted: list[tuple[MapWall, tuple[float, float]]] | None = None  # computed once, if needed
         out: list[Pairing | None] = []
         for i, obs in enumerate(vps):
             seg = getattr(obs, "segment", None)
@@ -765,29 +772,52 @@ class RoughMapLocalizer:
                 for w_obs, p in zip(walls, wall_pairs, strict=True):
                     if p is not None and min(hi, w_obs.u_max) - max(lo, w_obs.u_min) > 0:
                         under.add(p.feature_id)
-            if not under:  # no matched wall below the skyline segment: not a roof edge we can name
+            if under:
+                dirs = {_direction_key(walls_of[f]) for f in under}
+                row = [
+                    c
+                    for c in cands[i]
+                    if c.building in buildings and _direction_key(walls_of[c.feature_id]) in dirs
+                ]
+            elif seg is not None:  # no matched wall below it: the map walls predicted there
+                if predicted is None:
+                    pose = hyp.result.x[:3] if hyp.result is not None else self.pose
+                    predicted = self._predicted_columns(pose)
+                keys = {
+                    (w.building, _direction_key(w))
+                    for w, (u_lo, u_hi) in predicted
+                    if min(hi, u_hi) - max(lo, u_lo) > 0
+                }
+                row = [c for c in cands[i] if (c.building, _direction_key(walls_of[c.feature_id])) in keys]
+            else:
                 out.append(None)
                 continue
-            dirs = {int(round(np.rad2deg(walls_of[f].theta_b_rad % np.pi))) % 180 for f in under}
-            row = [
-                c
-                for c in cands[i]
-                if c.building in buildings
-                and (
-                    not dirs
-                    or int(round(np.rad2deg(walls_of[c.feature_id].theta_b_rad % np.pi))) % 180 in dirs
-                )
-            ]
             best: tuple[float, Pairing | None] = (np.inf, None)
+            base_d2 = hyp.result.d2 if hyp.result is not None else 0.0 if not base else None
             for c in row:
                 x0, P0, slots = self._substate([p.building for p in base] + [c.building])
                 r = iterated_update(x0, P0, slots, [*base, c])
-                if r is None or hyp.result is None:
+                if r is None or base_d2 is None:
                     continue
-                d2 = r.d2 - hyp.result.d2  # the increment of the joint distance: this VP's own NIS
+                d2 = r.d2 - base_d2  # the increment of the joint distance: this VP's own NIS
                 if d2 <= chi2_gate(self.gate_probability, 1) and d2 < best[0]:
                     best = (d2, c)
             out.append(best[1])
+        return out
+
+    def _predicted_columns(self, pose: FloatArray) -> list[tuple[MapWall, tuple[float, float]]]:
+        """Each visible map wall (:meth:`visible_walls`) with the image columns (principal-point
+        relative) of its sampled points that are in view and not hidden, seen from ``pose``."""
+        out = []
+        for w in self.visible_walls(pose):
+            t = np.linspace(0.05, 0.95, 9)[:, None]
+            pts = w.p1_xy + t * (w.p2_xy - w.p1_xy)
+            ok = self._in_view(pose, pts)
+            ok[ok] = self._unoccluded(pose, pts[ok] + 0.05 * w.outward_normal)
+            if ok.any():
+                cxy = self._camera_xy(pose, pts[ok])
+                u = -self.camera.focal_px * cxy[:, 1] / cxy[:, 0]
+                out.append((w, (float(u.min()), float(u.max()))))
         return out
 
     def apply(
