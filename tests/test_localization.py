@@ -347,9 +347,11 @@ def test_city_and_paper_front_ends_apply_the_corner_rule_as_documented():
 
 
 def test_vanishing_point_without_a_wall_below_pairs_with_the_map_wall_predicted_there():
-    """A skyline whose facade gave no wall observation is named by the map wall the pose predicts under
-    its columns (and only there): the heading is pulled to the truth; over empty columns, no pairing."""
+    """A skyline over columns where no wall observation was paired is named by the map wall that the
+    pose predicts under it, if that wall's building was paired in the frame: the heading is pulled
+    to the truth; with no wall paired in the frame it stays unpaired (as over empty columns)."""
     from visnav.vision.skyline import SkylineSegment, VanishingPointObservation
+    from visnav.vision.walls import WallObservation
 
     rough = load_example_map()
     true = np.array([-2.0, -14.0, np.deg2rad(140.0)])
@@ -357,20 +359,21 @@ def test_vanishing_point_without_a_wall_below_pairs_with_the_map_wall_predicted_
     loc.start(true + np.array([0.0, 0.0, np.deg2rad(4.0)]), np.diag([1.0, 1.0, np.deg2rad(8.0) ** 2]))
     predicted = loc._predicted_columns(loc.pose)
     w, (u_lo, u_hi) = max(predicted, key=lambda item: item[1][1] - item[1][0])
-    mid = 0.5 * (u_lo + u_hi) + CAM.cx_px
-
-    def vp(u0: float, u1: float) -> VanishingPointObservation:
-        seg = SkylineSegment(int(u0), int(u1), 50.0, 0.0, np.eye(2), 0.5)
-        theta_vp = (np.pi / 2 + w.theta_b_rad - true[2]) % np.pi  # the VP that wall shows at the truth
-        return VanishingPointObservation(theta_vp, np.deg2rad(0.5), np.inf, seg)
-
-    taken = {int(round(np.rad2deg(v.theta_b_rad % np.pi))) % 180 for v, _ in predicted}
-    a = loc.associate([], [vp(mid - 5, mid + 5)])
+    z = loc._wall_candidate(w, np.zeros(2), np.eye(2), CAM).make(true).predict(true, None)
+    left = u_lo + 0.3 * (u_hi - u_lo)  # the wall observed on the left part of its span only
+    wall = WallObservation(
+        alpha=z[0], beta=z[1], cov=np.diag([0.05, 1e-6]), u_min=u_lo, u_max=left, n_inliers=50
+    )
+    right = int(left + 0.5 * (u_hi - left) + CAM.cx_px)
+    seg = SkylineSegment(right - 3, right + 3, 50.0, 0.0, np.eye(2), 0.5)
+    theta_vp = (np.pi / 2 + w.theta_b_rad - true[2]) % np.pi  # the VP that wall shows at the truth
+    vp = VanishingPointObservation(theta_vp, np.deg2rad(0.5), np.inf, seg)
+    assert loc.associate([], [vp]).vanishing_points[0] is None  # no building paired in the frame
+    a = loc.associate([wall], [vp])
+    assert a.walls[0] is not None and a.walls[0].feature_id == w.wall_id
     p = a.vanishing_points[0]
     assert p is not None and p.building == w.building
-    assert int(round(np.rad2deg(rough.walls[p.feature_id].theta_b_rad % np.pi))) % 180 in taken
-    up = loc.apply("vanishing_point", a.vanishing_points)
-    assert up.n_matched == 1 and abs(np.rad2deg(loc.pose[2] - true[2])) < 0.5
-    empty = [u for u in range(CAM.width_px) if not any(lo <= u - CAM.cx_px <= hi for _, (lo, hi) in predicted)]
-    if len(empty) > 10:  # columns with no map wall predicted under them
-        assert loc.associate([], [vp(empty[0], empty[0] + 4)]).vanishing_points[0] is None
+    assert abs((rough.walls[p.feature_id].theta_b_rad - w.theta_b_rad + np.pi / 2) % np.pi - np.pi / 2) < 0.02
+    loc.apply("wall", a.walls, start=a.solution)
+    assert loc.apply("vanishing_point", a.vanishing_points).n_matched == 1
+    assert abs(np.rad2deg(loc.pose[2] - true[2])) < 0.5

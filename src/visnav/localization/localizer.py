@@ -630,8 +630,9 @@ class RoughMapLocalizer:
         (:func:`visnav.localization.association.jcbb`), each node solved by the iterated EKF from the
         prior. A vanishing point comes from the roof edge above a wall, so it is then paired with a
         paired building's map wall of the direction of the wall observation under its skyline
-        segment; with no paired wall observation under it, with a map wall that the joint solution's
-        pose predicts under it (in view, not hidden); gated at the joint solution, nearest first.
+        segment; with no paired wall observation under it, with a paired building's map wall that the
+        joint solution's pose predicts under it (in view, not hidden); gated at the joint solution,
+        nearest first.
         """
         cands = self.frame_candidates(walls, vps, corners)
         by_support = np.argsort([-getattr(w, "n_inliers", 0) for w in walls], kind="stable")
@@ -779,27 +780,26 @@ class RoughMapLocalizer:
                     for c in cands[i]
                     if c.building in buildings and _direction_key(walls_of[c.feature_id]) in dirs
                 ]
-            elif seg is not None:  # no matched wall below it: the map walls predicted there
+            elif seg is not None and buildings:  # none below it: a paired building's wall predicted there
                 if predicted is None:
                     pose = hyp.result.x[:3] if hyp.result is not None else self.pose
                     predicted = self._predicted_columns(pose)
                 keys = {
                     (w.building, _direction_key(w))
                     for w, (u_lo, u_hi) in predicted
-                    if min(hi, u_hi) - max(lo, u_lo) > 0
+                    if w.building in buildings and min(hi, u_hi) - max(lo, u_lo) > 0
                 }
                 row = [c for c in cands[i] if (c.building, _direction_key(walls_of[c.feature_id])) in keys]
             else:
                 out.append(None)
                 continue
             best: tuple[float, Pairing | None] = (np.inf, None)
-            base_d2 = hyp.result.d2 if hyp.result is not None else 0.0 if not base else None
             for c in row:
                 x0, P0, slots = self._substate([p.building for p in base] + [c.building])
                 r = iterated_update(x0, P0, slots, [*base, c])
-                if r is None or base_d2 is None:
+                if r is None or hyp.result is None:
                     continue
-                d2 = r.d2 - base_d2  # the increment of the joint distance: this VP's own NIS
+                d2 = r.d2 - hyp.result.d2  # the increment of the joint distance: this VP's own NIS
                 if d2 <= chi2_gate(self.gate_probability, 1) and d2 < best[0]:
                     best = (d2, c)
             out.append(best[1])
