@@ -140,9 +140,9 @@ class AttentionSelector:
     min_extractors : int, default=0
         ``"select"`` computes at least this many extractors per step, even once the entropy is below
         ``H_th`` (our choice, not the paper's: 0 is the paper's rule, where a step whose instance set
-        is already decided computes nothing). A posterior on one extractor's
-        substate can be confident where every extractor together is not (closed-loop states away from
-        the expert's, ``docs/evaluation.md``).
+        is already decided computes nothing). Tried because a posterior on one extractor's substate
+        can be confident where every extractor together is not (closed-loop states away from the
+        expert's); on the tune seeds it did not help (``docs/evaluation.md``).
     max_extractors : int or None, default=None
         ``"select"`` computes at most this many extractors per step (our choice, not the paper's:
         a budget); once it is reached the loop goes on only with those already computed (on

@@ -284,19 +284,22 @@ class RoughMapLocalizer:
         rng = np.hypot(cxy[:, 0], cxy[:, 1])
         return (cxy[:, 0] > 1.0) & (u >= 0) & (u <= self.camera.width_px - 1) & (rng <= self.max_range_m)
 
+    def _seen_points(self, pose: FloatArray, w: MapWall) -> FloatArray:
+        """The points of nine sampled along wall ``w`` that are in view and not hidden from ``pose``
+        (none when the wall faces away)."""
+        if w.outward_normal @ (pose[:2] - w.midpoint_xy) <= 0:
+            return np.empty((0, 2))
+        t = np.linspace(0.05, 0.95, 9)[:, None]
+        pts = w.p1_xy + t * (w.p2_xy - w.p1_xy)
+        pts = pts[self._in_view(pose, pts)]
+        if not len(pts):
+            return pts
+        return pts[self._unoccluded(pose, pts + 0.05 * w.outward_normal)]
+
     def visible_walls(self, pose: ArrayLike) -> list[MapWall]:
         """Walls facing the camera, at least partly in view and not hidden (sampled along the wall)."""
         p = np.asarray(pose, dtype=float)
-        out = []
-        for w in self.rough_map.walls:
-            if w.outward_normal @ (p[:2] - w.midpoint_xy) <= 0:
-                continue
-            t = np.linspace(0.05, 0.95, 9)[:, None]
-            pts = w.p1_xy + t * (w.p2_xy - w.p1_xy)
-            ok = self._in_view(p, pts)
-            if ok.any() and self._unoccluded(p, pts[ok] + 0.05 * w.outward_normal).any():
-                out.append(w)
-        return out
+        return [w for w in self.rough_map.walls if len(self._seen_points(p, w))]
 
     def visible_corners(self, pose: ArrayLike) -> list[MapCorner]:
         """Silhouette corners: convex, exactly one adjacent wall facing the camera, in view, not hidden."""
@@ -809,13 +812,10 @@ class RoughMapLocalizer:
         """Each visible map wall (:meth:`visible_walls`) with the image columns (principal-point
         relative) of its sampled points that are in view and not hidden, seen from ``pose``."""
         out = []
-        for w in self.visible_walls(pose):
-            t = np.linspace(0.05, 0.95, 9)[:, None]
-            pts = w.p1_xy + t * (w.p2_xy - w.p1_xy)
-            ok = self._in_view(pose, pts)
-            ok[ok] = self._unoccluded(pose, pts[ok] + 0.05 * w.outward_normal)
-            if ok.any():
-                cxy = self._camera_xy(pose, pts[ok])
+        for w in self.rough_map.walls:
+            pts = self._seen_points(pose, w)
+            if len(pts):
+                cxy = self._camera_xy(pose, pts)
                 u = -self.camera.focal_px * cxy[:, 1] / cxy[:, 0]
                 out.append((w, (float(u.min()), float(u.max()))))
         return out
