@@ -66,6 +66,9 @@ def main() -> None:
     ap.add_argument("--test", type=Path, required=True)
     ap.add_argument("--test-seeds", default="", help="comma list: pool only these seeds of the test run")
     args = ap.parse_args()
+    for path in (args.tune, args.test):
+        if not path.is_file():
+            raise SystemExit(f"{path}: no such metrics.json (run `visnav attend eval ... --out DIR` first)")
     tune, test = (json.loads(p.read_text(encoding="utf-8")) for p in (args.tune, args.test))
     if args.test_seeds:
         test = _repool(args.test, test, {int(s) for s in args.test_seeds.split(",")})
