@@ -786,11 +786,11 @@ class RoughMapLocalizer:
             elif seg is not None and buildings:  # none below it: a paired building's wall predicted there
                 if predicted is None:
                     pose = hyp.result.x[:3] if hyp.result is not None else self.pose
-                    predicted = self._predicted_columns(pose)
+                    predicted = self._predicted_columns(pose, buildings)
                 keys = {
                     (w.building, _direction_key(w))
                     for w, (u_lo, u_hi) in predicted
-                    if w.building in buildings and min(hi, u_hi) - max(lo, u_lo) > 0
+                    if min(hi, u_hi) - max(lo, u_lo) > 0
                 }
                 row = [c for c in cands[i] if (c.building, _direction_key(walls_of[c.feature_id])) in keys]
             else:
@@ -808,11 +808,15 @@ class RoughMapLocalizer:
             out.append(best[1])
         return out
 
-    def _predicted_columns(self, pose: FloatArray) -> list[tuple[MapWall, tuple[float, float]]]:
-        """Each visible map wall (:meth:`visible_walls`) with the image columns (principal-point
-        relative) of its sampled points that are in view and not hidden, seen from ``pose``."""
+    def _predicted_columns(
+        self, pose: FloatArray, buildings: set[int] | None = None
+    ) -> list[tuple[MapWall, tuple[float, float]]]:
+        """Each visible map wall (:meth:`visible_walls`) of ``buildings`` (None: all) with the image
+        columns (principal-point relative) of its sampled points in view and not hidden from ``pose``."""
         out = []
         for w in self.rough_map.walls:
+            if buildings is not None and w.building not in buildings:
+                continue  # the ray casts below are the cost: only the candidates' walls
             pts = self._seen_points(pose, w)
             if len(pts):
                 cxy = self._camera_xy(pose, pts)
