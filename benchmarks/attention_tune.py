@@ -10,7 +10,9 @@ seeds (if none, the one of highest success).
 With ``--variants`` it compares selector options instead of the threshold grid: each variant is a
 ``;``-separated list of ``key=value`` (``visnav.pipelines.attend.VARIANT_OPTIONS``), variants separated
 by ``|``, each run as the method ``select[...]`` beside ``select``, ``all``, ``single`` and ``random``, and
-the same rule picks among them. The constants of 2026-12-21 (``docs/evaluation.md``) came from
+the same rule picks among them (``--methods`` adds other methods). ``--settings`` changes the
+experiment for every method (e.g. the training's data aggregation,
+``aggregate_rounds=1;aggregate_episodes=10``). The constants of 2026-12-21 (``docs/evaluation.md``) came from
 
     --seeds 100,101,102,103 --runs 20 --variants "count_threshold=0;shortlist=10|count_threshold=1000|
     count_threshold=0;shortlist=10;max_extractors=5|..."
@@ -32,6 +34,21 @@ from visnav.pipelines.attend import AttendSettings, evaluate_tasks, parse_method
 from visnav.sim.attention_worlds import TASKS
 
 
+def _settings(text: str) -> dict[str, int | float]:
+    """``key=value;...`` of numeric :class:`AttendSettings` fields (``--settings``)."""
+    fields = {k: type(v) for k, v in vars(AttendSettings()).items() if isinstance(v, int | float)}
+    out: dict[str, int | float] = {}
+    for part in filter(None, (t.strip() for t in text.split(";"))):
+        key, _, value = (t.strip() for t in part.partition("="))
+        if key not in fields:
+            raise SystemExit(f"--settings: {key!r} is not a numeric setting ({', '.join(fields)})")
+        try:
+            out[key] = fields[key](value)
+        except ValueError:
+            raise SystemExit(f"--settings: {key} must be {fields[key].__name__}, got {value!r}") from None
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="100,101")
@@ -41,17 +58,24 @@ def main() -> None:
     ap.add_argument("--thresholds", default="0.45,0.6,0.8,1.0")
     ap.add_argument("--gains", default="0.05,0.1")
     ap.add_argument("--variants", default="", help="selector options, e.g. 'shortlist=4|history=3'")
+    ap.add_argument("--methods", default="", help="more methods beside the variants, e.g. 'greedy,logreg'")
+    ap.add_argument(
+        "--settings",
+        default="",
+        help="experiment settings for every method, e.g. 'aggregate_rounds=1;aggregate_episodes=10'",
+    )
     ap.add_argument("--out", type=Path, default=Path("runs/attend-tune"))
     args = ap.parse_args()
-    if args.variants:
+    base = replace(AttendSettings(), **_settings(args.settings))
+    if args.variants or args.methods:
         variants = ",".join(f"select[{v.strip()}]" for v in args.variants.split("|") if v.strip())
-        methods = parse_methods("select,all,single,random," + variants)
-        settings = replace(AttendSettings(), n_runs=args.runs, methods=methods, joint=False)
+        methods = parse_methods(",".join(["select,all,single,random", args.methods, variants]))
+        settings = replace(base, n_runs=args.runs, methods=methods, joint=False)
     else:
         thresholds = tuple(float(v) for v in args.thresholds.split(","))
         gains = tuple(float(v) for v in args.gains.split(","))
         settings = replace(
-            AttendSettings(),
+            base,
             n_runs=args.runs,
             sweep_thresholds=thresholds,
             sweep_gains=gains,

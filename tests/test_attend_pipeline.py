@@ -17,6 +17,7 @@ from visnav.pipelines.attend import (
     parse_variant,
     pool_units,
     run_choices,
+    train_task,
 )
 from visnav.sim.attention_worlds import TASKS
 
@@ -195,3 +196,18 @@ def test_tradeoff_figure_plots_the_pooled_figures(monkeypatch, tmp_path):
         allx = next(c for c in ax.containers if c.get_label() == "all extractors")
         assert allx.lines[0].get_ydata()[0] == pytest.approx(7 / 8)
         assert allx.lines[0].get_xdata()[0] == pytest.approx(3.0)
+
+
+def test_data_aggregation_adds_the_selectors_states_to_the_training_data():
+    settings = replace(AttendSettings.small(), n_train_episodes=2)
+    plain = train_task(TASKS["door-tiles"], settings, seed=3)
+    aggregated = train_task(
+        TASKS["door-tiles"], replace(settings, aggregate_rounds=1, aggregate_episodes=2), seed=3
+    )
+    n_expert = plain.validation["n_train_instances"]
+    n_added = aggregated.validation["n_aggregated_instances"]
+    assert plain.validation["n_aggregated_instances"] == 0 and n_added > 0
+    assert aggregated.validation["n_train_instances"] == n_expert + n_added
+    assert len(aggregated.model.actions) == n_expert + n_added
+    # the expert's instances come first and are unchanged
+    np.testing.assert_array_equal(aggregated.model.actions[:n_expert], plain.model.actions)

@@ -357,3 +357,16 @@ def test_generate_extractors_keeps_the_most_informative(rng):
     assert len({g.kind for g in varied}) == len(varied)
     with pytest.raises(ConfigError, match="all the same"):
         generate_extractors(images, np.zeros(len(actions), int), 1, rng)
+
+
+def test_training_data_concatenates_in_order():
+    from visnav.attention.model import TrainingData
+
+    a = TrainingData([np.zeros((2, 3)), np.ones((2, 1))], np.array([0, 1]), np.array([0.0, 1.0]), (4, 5))
+    b = TrainingData([np.ones((1, 3)), np.zeros((1, 1))], np.array([2]), np.array([0.5]), (4, 5))
+    c = TrainingData.concatenate([a, b])
+    assert [f.shape for f in c.features] == [(3, 3), (3, 1)]
+    np.testing.assert_array_equal(c.actions, [0, 1, 2])
+    np.testing.assert_array_equal(c.time_fraction, [0.0, 1.0, 0.5])
+    with pytest.raises(ConfigError, match="part 1"):
+        TrainingData.concatenate([a, TrainingData(b.features[:1], b.actions, b.time_fraction, (4, 5))])

@@ -143,3 +143,23 @@ def test_the_expert_reaches_the_goal(name):
     assert len(eps) == 1 and eps[0].actions[-1] == STOP
     assert np.linalg.norm(eps[0].poses[-1, :2] - v.task.goal_xy) < v.task.stop_radius_m
     assert expert_action(v.task, [*v.task.route_xy[0], 0.0]) == 0
+
+
+def test_policy_episodes_label_the_visited_states_with_the_expert():
+    from visnav.sim.attention_episodes import FORWARD
+    from visnav.sim.attention_worlds import record_policy_episodes
+
+    resets = []
+    rng = np.random.default_rng(5)
+    eps = record_policy_episodes(
+        TASKS["door-tiles"], lambda image: FORWARD, 2, rng, reset=lambda: resets.append(1)
+    )
+    assert len(eps) == 2 and len(resets) == 2
+    for ep in eps:
+        assert not ep.success  # straight ahead hits the junction's far wall
+        assert ep.images.shape[0] == len(ep.actions) == len(ep.poses) > 1
+        assert ep.images.dtype == np.uint8
+        # the labels are what the expert would do where the policy took the robot; it would have turned
+        assert set(ep.actions.tolist()) - {FORWARD}
+    with pytest.raises(ConfigError, match="n_episodes"):
+        record_policy_episodes(TASKS["door-tiles"], lambda image: FORWARD, 0, np.random.default_rng(5))

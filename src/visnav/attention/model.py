@@ -177,6 +177,25 @@ class TrainingData:
     time_fraction: FloatArray
     image_shape: tuple[int, int]
 
+    @classmethod
+    def concatenate(cls, parts: Sequence[TrainingData]) -> TrainingData:
+        """The instances of ``parts`` in order (same extractors and image shape)."""
+        if not parts:
+            raise ConfigError("no training data to concatenate")
+        first = parts[0]
+        for k, p in enumerate(parts[1:], 1):
+            if len(p.features) != len(first.features) or p.image_shape != first.image_shape:
+                raise ConfigError(
+                    f"training data part {k}: {len(p.features)} extractors on {p.image_shape} images, "
+                    f"part 0: {len(first.features)} on {first.image_shape}"
+                )
+        return cls(
+            [np.concatenate(fs) for fs in zip(*(p.features for p in parts), strict=True)],
+            np.concatenate([p.actions for p in parts]),
+            np.concatenate([p.time_fraction for p in parts]),
+            first.image_shape,
+        )
+
 
 class AttentionLearner:
     """Learns an :class:`AttentionModel` from supervised episodes (module docstring).

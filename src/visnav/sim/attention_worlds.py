@@ -33,7 +33,7 @@ ends. The floor plan is a set of non-overlapping rectangles; the walls are their
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import cv2
@@ -41,7 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from visnav.errors import ConfigError
-from visnav.sim.attention_episodes import Episode, NavigationTask, record_episodes
+from visnav.sim.attention_episodes import Episode, NavigationTask, record_episodes, run_closed_loop
 from visnav.sim.camera import CameraRenderer, FloorPatch
 from visnav.sim.living_room import living_room_texture
 from visnav.sim.world import VisualObject, World
@@ -54,6 +54,7 @@ __all__ = [
     "CorridorLighting",
     "TaskSpec",
     "TaskVariant",
+    "record_policy_episodes",
     "record_task_episodes",
     "sample_variant",
     "task_spec",
@@ -568,4 +569,48 @@ def record_task_episodes(
         )
         if len(out) == n_episodes:
             break
+    return out
+
+
+class _RecordingRenderer:
+    """A renderer that keeps every image it renders (in order)."""
+
+    def __init__(self, renderer: CameraRenderer) -> None:
+        self.renderer = renderer
+        self.images: list[NDArray[np.uint8]] = []
+
+    def render(self, pose: NDArray[np.float64], rng: np.random.Generator) -> NDArray[np.uint8]:
+        image = self.renderer.render(pose, rng)
+        self.images.append(image)
+        return image
+
+
+def record_policy_episodes(
+    spec: TaskSpec,
+    policy: Callable[[NDArray[np.uint8]], int],
+    n_episodes: int,
+    rng: np.random.Generator,
+    *,
+    reset: Callable[[], None] | None = None,
+    **variant_options,
+) -> list[Episode]:
+    """``n_episodes`` runs of ``spec`` driven by ``policy`` (image -> action code), each in a freshly
+    drawn world, with the images it saw labelled by the expert's action at the visited poses: the
+    states a learnt policy reaches, for data aggregation (Ross, Gordon & Bagnell 2011, "DAgger").
+
+    Every run is kept, failures included (its states are the ones the expert's runs lack); ``success``
+    is the policy's. ``reset`` is called before each run (a policy with memory)."""
+    if n_episodes < 1:
+        raise ConfigError(f"n_episodes ({n_episodes!r}) must be >= 1")
+    out: list[Episode] = []
+    for _ in range(n_episodes):
+        variant = sample_variant(spec, rng, **variant_options)
+        renderer = _RecordingRenderer(variant.renderer())
+        if reset is not None:
+            reset()
+        res = run_closed_loop(variant.task, renderer, policy, rng)
+        n = res.n_steps
+        out.append(
+            Episode(np.array(renderer.images[:n]), res.expert_actions, res.poses[:n], res.success)
+        )
     return out
