@@ -210,6 +210,35 @@ def test_tilted_head_gives_the_level_vanishing_point_and_horizon(karlsruhe):
         assert np.median(off) > np.median(best)
 
 
+def test_vanishing_points_carry_the_disparity_of_their_facade(karlsruhe):
+    """Each vanishing point's ``disparity_px`` is the disparity of the facade its roof line tops: at the
+    segment's middle column it matches the nearest building the ray hits (this view's roof lines are
+    the front facades'); without a disparity map it is None."""
+    from visnav.geometry import ray_segment_intersection
+    from visnav.pipelines.city import city_frontend, make_rig
+    from visnav.sim.city import CityWorld, MapErrorModel, render_city_stereo
+
+    rig = make_rig("paper")
+    world = CityWorld.from_rough_map(karlsruhe, np.random.default_rng(0), MapErrorModel.exact())
+    b = karlsruhe.buildings[int(np.argmax([abs(polygon_area(b.polygon_xy)) for b in karlsruhe.buildings]))]
+    c = b.centroid_xy
+    pose = np.array([c[0] - 45.0, c[1] - 30.0, np.arctan2(30.0, 45.0)])
+    left, right = render_city_stereo(world, pose, rig)
+    fe = city_frontend(rig)
+    vps = [v for v in fe.process(left, right).vanishing_points if np.isfinite(v.disparity_px)]
+    assert vps
+    cam = rig.camera
+    segs, _ = world.segments()
+    err = []
+    for v in vps:
+        u = 0.5 * (v.segment.u0 + v.segment.u1) - cam.cx_px
+        rng = ray_segment_intersection(pose[:2], [pose[2] - np.arctan(u / cam.focal_px)], segs)[0]
+        depth = rng * np.cos(np.arctan(u / cam.focal_px))
+        err.append(abs(v.disparity_px - cam.focal_px * cam.baseline_m / depth))
+    assert np.median(err) < 0.5, err
+    assert all(v.disparity_px is None for v in fe.skyline.detect(left).vanishing_points)
+
+
 def test_global_start_weights_the_true_pose_highest(karlsruhe):
     from types import SimpleNamespace
 

@@ -377,3 +377,38 @@ def test_vanishing_point_without_a_wall_below_pairs_with_the_map_wall_predicted_
     loc.apply("wall", a.walls, start=a.solution)
     assert loc.apply("vanishing_point", a.vanishing_points).n_matched == 1
     assert abs(np.rad2deg(loc.pose[2] - true[2])) < 0.5
+
+
+def test_vanishing_point_pairs_only_with_a_wall_at_its_facade_disparity():
+    """A roof line whose facade (the disparity just below it) is not at the wall's range belongs to
+    another building seen above that wall: it is not paired with the wall, neither with the one
+    observed under it nor with the one predicted there; at the wall's disparity it is."""
+    from dataclasses import replace
+
+    from visnav.vision.skyline import SkylineSegment, VanishingPointObservation
+    from visnav.vision.walls import WallObservation
+
+    rough = load_example_map()
+    true = np.array([-2.0, -14.0, np.deg2rad(140.0)])
+    loc = RoughMapLocalizer(rough, CAM)
+    loc.start(true + np.array([0.0, 0.0, np.deg2rad(4.0)]), np.diag([1.0, 1.0, np.deg2rad(8.0) ** 2]))
+    w, (u_lo, u_hi) = max(loc._predicted_columns(loc.pose), key=lambda item: item[1][1] - item[1][0])
+    z = loc._wall_candidate(w, np.zeros(2), np.eye(2), CAM).make(true).predict(true, None)
+    theta_vp = (np.pi / 2 + w.theta_b_rad - true[2]) % np.pi
+    for observed_to in (u_hi, u_lo + 0.3 * (u_hi - u_lo)):  # under the observed wall / predicted only
+        wall = WallObservation(
+            alpha=z[0], beta=z[1], cov=np.diag([0.05, 1e-6]), u_min=u_lo, u_max=observed_to, n_inliers=50
+        )
+        col = observed_to + 0.5 * (u_hi - observed_to) if observed_to < u_hi else 0.5 * (u_lo + u_hi)
+        right = int(col + CAM.cx_px)
+        d_wall = float(z[0] + z[1] * (right - CAM.cx_px))
+        vp = VanishingPointObservation(
+            theta_vp, np.deg2rad(0.5), np.inf, SkylineSegment(right - 3, right + 3, 50.0, 0.0, np.eye(2), 0.5)
+        )
+        for d, paired in ((None, True), (d_wall + 0.2, True), (d_wall + 2.0, False), (np.nan, False)):
+            a = loc.associate([wall], [replace(vp, disparity_px=d)])
+            assert a.walls[0] is not None and a.walls[0].feature_id == w.wall_id
+            assert (a.vanishing_points[0] is not None) == paired, (observed_to, d)
+    loose = RoughMapLocalizer(rough, CAM, vp_facade_tol_px=None)  # the rule off: columns only
+    loose.start(loc.history[0].mean, loc.history[0].cov)
+    assert loose.associate([wall], [replace(vp, disparity_px=np.nan)]).vanishing_points[0] is not None

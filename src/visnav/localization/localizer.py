@@ -157,6 +157,14 @@ class RoughMapLocalizer:
         When set, a frame's corners are left out (counted in ``dropped``) while the prior position std
         (largest axis) is above this: a corner is one column and one disparity, so from a wide prior
         it fits many map corners, and a wrong pairing pulls the pose along the wall (None: always used).
+    vp_facade_tol_px : float or None, default=0.5
+        A vanishing point is paired with a wall (observed under its skyline, or predicted there) only
+        when the disparity just below its roof line (``disparity_px`` of the observation) is within this
+        many pixels of the wall's at those columns; a roof line without valid disparity below it is
+        taken as farther than every wall within the disparity range (its roof line is another
+        building's, seen above the wall). None, or an observation whose ``disparity_px`` is None or
+        missing (not measured): columns only.
+        Chosen on the tune city's Table 1 view (``docs/evaluation.md``).
     """
 
     rough_map: RoughMap
@@ -179,6 +187,7 @@ class RoughMapLocalizer:
     pregate_probability: float = 1 - 1e-5
     max_candidates: int | None = None
     corner_max_position_std_m: float | None = None
+    vp_facade_tol_px: float | None = 0.5
     ekf: EKF | None = None
     history: list[PoseRecord] = field(default_factory=list)
     dropped: dict[str, int] = field(default_factory=lambda: {"wall": 0, "vanishing_point": 0, "corner": 0})
@@ -774,7 +783,11 @@ class RoughMapLocalizer:
             if seg is not None:
                 lo, hi = seg.u0 - self.camera.cx_px, seg.u1 - self.camera.cx_px
                 for w_obs, p in zip(walls, wall_pairs, strict=True):
-                    if p is not None and min(hi, w_obs.u_max) - max(lo, w_obs.u_min) > 0:
+                    a_lo, a_hi = max(lo, w_obs.u_min), min(hi, w_obs.u_max)
+                    if p is None or a_hi <= a_lo:
+                        continue
+                    u_mid = 0.5 * (a_lo + a_hi)
+                    if self._facade_agrees(obs, float(w_obs.alpha + w_obs.beta * u_mid)):
                         under.add(p.feature_id)
             if under:
                 dirs = {_direction_key(walls_of[f]) for f in under}
@@ -784,13 +797,16 @@ class RoughMapLocalizer:
                     if c.building in buildings and _direction_key(walls_of[c.feature_id]) in dirs
                 ]
             elif seg is not None and buildings:  # none below it: a paired building's wall predicted there
+                pose = hyp.result.x[:3] if hyp.result is not None else self.pose
                 if predicted is None:
-                    pose = hyp.result.x[:3] if hyp.result is not None else self.pose
                     predicted = self._predicted_columns(pose, buildings)
                 keys = {
                     (w.building, _direction_key(w))
                     for w, (u_lo, u_hi) in predicted
                     if min(hi, u_hi) - max(lo, u_lo) > 0
+                    and self._facade_agrees(
+                        obs, self._wall_disparity(pose, w, 0.5 * (max(lo, u_lo) + min(hi, u_hi)))
+                    )
                 }
                 row = [c for c in cands[i] if (c.building, _direction_key(walls_of[c.feature_id])) in keys]
             else:
@@ -807,6 +823,27 @@ class RoughMapLocalizer:
                     best = (d2, c)
             out.append(best[1])
         return out
+
+    def _facade_agrees(self, obs: Any, wall_disparity_px: float) -> bool:
+        """Whether the roof line of vanishing point ``obs`` can be the top of a wall at that disparity
+        (:attr:`vp_facade_tol_px`; a NaN wall disparity cannot be checked and agrees)."""
+        d = getattr(obs, "disparity_px", None)
+        if self.vp_facade_tol_px is None or d is None or not np.isfinite(wall_disparity_px):
+            return True
+        if not np.isfinite(d):  # nothing measurable below the roof line: beyond the disparity range
+            return wall_disparity_px <= self.vp_facade_tol_px + 1.0
+        return abs(float(d) - wall_disparity_px) <= self.vp_facade_tol_px
+
+    def _wall_disparity(self, pose: FloatArray, w: MapWall, u_px: float) -> float:
+        """Disparity of map wall ``w`` at column ``u_px`` (principal-point relative) seen from ``pose``
+        (NaN where that column's ray misses it)."""
+        f = self.camera.focal_px
+        off = np.arctan(u_px / f)
+        seg = np.array([[*w.p1_xy, *w.p2_xy]])
+        rng = float(ray_segment_intersection(pose[:2], np.array([pose[2] - off]), seg)[0])
+        if not np.isfinite(rng):
+            return float("nan")
+        return f * self.camera.baseline_m / max(rng * np.cos(off), 1e-6)
 
     def _predicted_columns(
         self, pose: FloatArray, buildings: set[int] | None = None

@@ -26,7 +26,7 @@ Steps of :meth:`SkylineDetector.detect`:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -82,13 +82,17 @@ class VanishingPointObservation:
     """Angle ``theta_vp`` in ``[0, pi)`` between the image plane and the ray to a vanishing point.
 
     ``u_vp_px`` is the vanishing point's raw column on the horizon (``inf`` for a line parallel to the
-    image plane); ``segment`` is the skyline it came from.
+    image plane); ``segment`` is the skyline it came from; ``disparity_px`` the median disparity just
+    below that skyline (the top of the facade whose roof line it is; NaN where too few pixels there have
+    a valid disparity, None when no disparity map was given), which tells which wall the roof line
+    belongs to.
     """
 
     theta_vp_rad: float
     sigma_rad: float
     u_vp_px: float
     segment: SkylineSegment
+    disparity_px: float | None = None
 
 
 @dataclass(frozen=True)
@@ -138,6 +142,9 @@ class SkylineDetector:
     sigma_d_floor_px : float, default=0.3
     sigma_theta_floor_rad : float, default=0.007
         Floor of the vanishing-point angle's std (~0.4 degrees).
+    facade_rows_px : tuple of int, default=(3, 15)
+        Rows below the skyline (from, to) whose disparities give a vanishing point's ``disparity_px``
+        (from 3: the matcher spreads disparity across the roof line by a few rows).
     pitch_rad, roll_rad : float, default=0
         Tilt of the camera (:class:`~visnav.vision.stereo.CameraTilt`): the horizon is the image of the
         level plane, a vanishing point is where a roof skyline meets it and its angle is taken in the
@@ -164,6 +171,7 @@ class SkylineDetector:
         sigma_u_px: float = 1.0,
         sigma_d_floor_px: float = 0.3,
         sigma_theta_floor_rad: float = 0.007,
+        facade_rows_px: tuple[int, int] = (3, 15),
         pitch_rad: float = 0.0,
         roll_rad: float = 0.0,
     ) -> None:
@@ -185,6 +193,7 @@ class SkylineDetector:
         self.sigma_u_px = sigma_u_px
         self.sigma_d_floor_px = sigma_d_floor_px
         self.sigma_theta_floor_rad = sigma_theta_floor_rad
+        self.facade_rows_px = tuple(int(v) for v in facade_rows_px)
         if not isinstance(camera, StereoCamera):
             raise ConfigError(f"camera must be a StereoCamera, got {type(camera).__name__}")
         for name in (
@@ -198,6 +207,8 @@ class SkylineDetector:
             check_positive(name, getattr(self, name))
         if self.texture_window < 3 or self.texture_window % 2 == 0:
             raise ConfigError(f"texture_window ({self.texture_window}) must be odd and >= 3")
+        if not 0 <= self.facade_rows_px[0] < self.facade_rows_px[1]:
+            raise ConfigError(f"facade_rows_px ({facade_rows_px!r}) must be (from, to) with 0 <= from < to")
         if self.min_segment_px < 3:
             raise ConfigError(f"min_segment_px ({self.min_segment_px}) must be >= 3")
 
@@ -245,7 +256,22 @@ class SkylineDetector:
         vps = [
             v for s in segments if (v := self._vanishing_point(s, tilt)).sigma_rad <= self.max_sigma_theta_rad
         ]
+        if disparity is not None:
+            vps = [replace(v, disparity_px=self._facade_disparity(v.segment, rows, disparity)) for v in vps]
         return SkylineResult(sky, skyline, corners, segments, vps)
+
+    def _facade_disparity(self, seg: SkylineSegment, rows: FloatArray, disp: DisparityMap) -> float:
+        """Median valid disparity in the rows ``facade_rows_px`` below the skyline over the segment's
+        columns (NaN with fewer than 10 valid pixels)."""
+        cols = np.arange(seg.u0, seg.u1 + 1)
+        lo, hi = self.facade_rows_px
+        r = rows[cols].astype(np.int64)[:, None] + np.arange(lo, hi)[None, :]
+        inside = r < disp.shape[0]
+        r = np.minimum(r, disp.shape[0] - 1)
+        c = np.broadcast_to(cols[:, None], r.shape)
+        vals = disp.disparity[r, c]
+        ok = inside & disp.valid[r, c] & (vals >= self.min_object_disparity_px)
+        return float(np.median(vals[ok])) if ok.sum() >= 10 else float("nan")
 
     def _corner(
         self, j: int, rows: FloatArray, disp: DisparityMap, horizon: FloatArray, tilt: CameraTilt
