@@ -11,13 +11,16 @@ of every pairing at the true pose and building offset (the 99% gate: 9.21).
 
 Run: ``.venv/bin/python benchmarks/city_table1_diagnosis.py --map
 ../shared/datasets/osm/karlsruhe_kitti_2011_09_26_drive_0005.osm --seed 1 --starts 10``
-(the tune city's Table 1 of ``visnav localize --world city --seed 1 --starts 10``).
+(the tune city's Table 1 of ``visnav localize --world city --seed 1 --starts 10``); ``--localizer
+'{"vp_facade_tol_px": null}'`` runs it with localiser options changed (here: the VP facade rule off).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 from collections import Counter
+from dataclasses import replace
 
 import numpy as np
 
@@ -71,7 +74,11 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--rig", default="paper-small")
     ap.add_argument("--starts", type=int, default=10)
+    ap.add_argument(
+        "--localizer", default="{}", help="JSON overrides of the localiser's options (a dataclass)"
+    )
     args = ap.parse_args()
+    overrides = json.loads(args.localizer)
     task = {"map": args.map, "route": None, "seed": args.seed, "rig": args.rig, "frame_every_m": 5.0}
     rough, city, rig = _city_from_task(task)
     calib = CityCalibration.load()
@@ -87,7 +94,7 @@ def main() -> None:
         f = city_frontend(rig).process(left, right, r_img)
         P0 = np.diag([PAPER_PRIOR_STD[0] ** 2, PAPER_PRIOR_STD[1] ** 2, np.deg2rad(PAPER_PRIOR_STD[2]) ** 2])
         mean0 = r_prior.multivariate_normal(true, P0)
-        loc = calib.localizer(city.rough, rig)
+        loc = replace(calib.localizer(city.rough, rig), **overrides)
         loc.start(mean0, P0, TABLE1_LABELS[0])
         vps = sorted(f.vanishing_points, key=lambda v: -(v.segment.u1 - v.segment.u0))[:2]
         a = loc.associate(f.walls, vps, f.corners)

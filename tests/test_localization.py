@@ -382,7 +382,8 @@ def test_vanishing_point_without_a_wall_below_pairs_with_the_map_wall_predicted_
 def test_vanishing_point_pairs_only_with_a_wall_at_its_facade_disparity():
     """A roof line whose facade (the disparity just below it) is not at the wall's range belongs to
     another building seen above that wall: it is not paired with the wall, neither with the one
-    observed under it nor with the one predicted there; at the wall's disparity it is."""
+    observed under it nor with the one predicted there (a roof twice as far); at the wall's disparity
+    it is."""
     from dataclasses import replace
 
     from visnav.vision.skyline import SkylineSegment, VanishingPointObservation
@@ -405,7 +406,7 @@ def test_vanishing_point_pairs_only_with_a_wall_at_its_facade_disparity():
         vp = VanishingPointObservation(
             theta_vp, np.deg2rad(0.5), np.inf, SkylineSegment(right - 3, right + 3, 50.0, 0.0, np.eye(2), 0.5)
         )
-        for d, paired in ((None, True), (d_wall + 0.2, True), (d_wall + 2.0, False), (np.nan, False)):
+        for d, paired in ((None, True), (d_wall + 0.2, True), (0.5 * d_wall, False), (np.nan, False)):
             a = loc.associate([wall], [replace(vp, disparity_px=d)])
             assert a.walls[0] is not None and a.walls[0].feature_id == w.wall_id
             assert (a.vanishing_points[0] is not None) == paired, (observed_to, d)

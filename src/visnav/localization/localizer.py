@@ -160,7 +160,8 @@ class RoughMapLocalizer:
     vp_facade_tol_px : float or None, default=0.5
         A vanishing point is paired with a wall (observed under its skyline, or predicted there) only
         when the disparity just below its roof line (``disparity_px`` of the observation) is within this
-        many pixels of the wall's at those columns; a roof line without valid disparity below it is
+        many pixels of the wall's at those columns (a predicted wall's: plus 3 std of its disparity from
+        the position's uncertainty along the ray); a roof line without valid disparity below it is
         taken as farther than every wall within the disparity range (its roof line is another
         building's, seen above the wall). None, or an observation whose ``disparity_px`` is None or
         missing (not measured): columns only.
@@ -798,6 +799,7 @@ class RoughMapLocalizer:
                 ]
             elif seg is not None and buildings:  # none below it: a paired building's wall predicted there
                 pose = hyp.result.x[:3] if hyp.result is not None else self.pose
+                P_xy = hyp.result.P[:2, :2] if hyp.result is not None else self.pose_cov[:2, :2]
                 if predicted is None:
                     predicted = self._predicted_columns(pose, buildings)
                 keys = {
@@ -805,7 +807,7 @@ class RoughMapLocalizer:
                     for w, (u_lo, u_hi) in predicted
                     if min(hi, u_hi) - max(lo, u_lo) > 0
                     and self._facade_agrees(
-                        obs, self._wall_disparity(pose, w, 0.5 * (max(lo, u_lo) + min(hi, u_hi)))
+                        obs, *self._wall_disparity(pose, P_xy, w, 0.5 * (max(lo, u_lo) + min(hi, u_hi)))
                     )
                 }
                 row = [c for c in cands[i] if (c.building, _direction_key(walls_of[c.feature_id])) in keys]
@@ -824,26 +826,40 @@ class RoughMapLocalizer:
             out.append(best[1])
         return out
 
-    def _facade_agrees(self, obs: Any, wall_disparity_px: float) -> bool:
-        """Whether the roof line of vanishing point ``obs`` can be the top of a wall at that disparity
-        (:attr:`vp_facade_tol_px`; a NaN wall disparity cannot be checked and agrees)."""
+    def _facade_agrees(self, obs: Any, wall_disparity_px: float, sigma_px: float = 0.0) -> bool:
+        """Whether the roof line of vanishing point ``obs`` can be the top of a wall at that disparity,
+        known to ``sigma_px`` (a predicted wall's: from the pose's uncertainty): within
+        :attr:`vp_facade_tol_px` + 3 ``sigma_px``. A NaN wall disparity cannot be checked and agrees."""
         d = getattr(obs, "disparity_px", None)
         if self.vp_facade_tol_px is None or d is None or not np.isfinite(wall_disparity_px):
             return True
+        tol = self.vp_facade_tol_px + 3.0 * sigma_px
         if not np.isfinite(d):  # nothing measurable below the roof line: beyond the disparity range
-            return wall_disparity_px <= self.vp_facade_tol_px + 1.0
-        return abs(float(d) - wall_disparity_px) <= self.vp_facade_tol_px
+            return wall_disparity_px <= tol + 1.0
+        return abs(float(d) - wall_disparity_px) <= tol
 
-    def _wall_disparity(self, pose: FloatArray, w: MapWall, u_px: float) -> float:
+    def _wall_disparity(
+        self, pose: FloatArray, P_xy: FloatArray, w: MapWall, u_px: float
+    ) -> tuple[float, float]:
         """Disparity of map wall ``w`` at column ``u_px`` (principal-point relative) seen from ``pose``
-        (NaN where that column's ray misses it)."""
+        and its std from the position covariance ``P_xy`` (the range along the ray to the wall's line
+        ``r = (c - p) . n / (ray . n)`` moves by ``-n / (ray . n)`` per metre of position; ``d = f b /
+        Z``, ``sigma_d = d^2 sigma_Z / f b``; the building's offset and the heading left out); NaN where
+        that column's ray misses the wall."""
         f = self.camera.focal_px
         off = np.arctan(u_px / f)
+        ang = pose[2] - off
         seg = np.array([[*w.p1_xy, *w.p2_xy]])
-        rng = float(ray_segment_intersection(pose[:2], np.array([pose[2] - off]), seg)[0])
+        rng = float(ray_segment_intersection(pose[:2], np.array([ang]), seg)[0])
         if not np.isfinite(rng):
-            return float("nan")
-        return f * self.camera.baseline_m / max(rng * np.cos(off), 1e-6)
+            return float("nan"), 0.0
+        fb = f * self.camera.baseline_m
+        d = fb / max(rng * np.cos(off), 1e-6)
+        ray = np.array([np.cos(ang), np.sin(ang)])
+        t = np.asarray(w.p2_xy, dtype=float) - np.asarray(w.p1_xy, dtype=float)
+        n = np.array([-t[1], t[0]]) / max(float(np.hypot(*t)), 1e-9)
+        sigma_r = float(np.sqrt(max(n @ P_xy @ n, 0.0))) / max(abs(float(ray @ n)), 0.1)
+        return d, d * d * sigma_r * np.cos(off) / fb
 
     def _predicted_columns(
         self, pose: FloatArray, buildings: set[int] | None = None
