@@ -590,14 +590,16 @@ def test_street_distance_without_a_usable_street_is_infinite():
 
 def test_table1_rows_are_recorded_after_their_own_update():
     """Each Table 1 row is the std right after its feature type is fused: where a vanishing point is
-    paired, its row's heading std is below the walls row's (the rows were once all marked at the end)."""
+    paired, its row's heading std is below the previous row's (the rows were once all marked at the
+    end)."""
     from visnav.pipelines.city import table1_task
 
     task = {"map": str(_need(KARLSRUHE)), "route": None, "seed": 1, "rig": "paper-small"}
     runs = [table1_task({**task, "k": k}) for k in range(3)]
-    paired = [r for r in runs if r.matches["vanishing_point_1"][0] > 0]
+    rows = {"vanishing_point_1": 2, "vanishing_point_2": 3}  # index into stds (row 0: the prior)
+    paired = [(r, i) for r in runs for key, i in rows.items() if r.matches[key][0] > 0]
     assert paired, "no start paired a vanishing point: the test would not test anything"
-    for r in paired:
-        assert r.stds[2, 2] < r.stds[1, 2]
+    for r, i in paired:
+        assert r.stds[i, 2] < r.stds[i - 1, 2]
     for r in runs:
         assert np.all(np.diff(r.stds, axis=0) <= 1e-9)  # a row never widens a std

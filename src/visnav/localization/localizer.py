@@ -829,7 +829,10 @@ class RoughMapLocalizer:
     def _facade_agrees(self, obs: Any, wall_disparity_px: float, sigma_px: float = 0.0) -> bool:
         """Whether the roof line of vanishing point ``obs`` can be the top of a wall at that disparity,
         known to ``sigma_px`` (a predicted wall's: from the pose's uncertainty): within
-        :attr:`vp_facade_tol_px` + 3 ``sigma_px``. A NaN wall disparity cannot be checked and agrees."""
+        :attr:`vp_facade_tol_px` + 3 ``sigma_px``. A roof line with nothing measurable below it agrees
+        with walls below that tolerance + 1 px (the skyline detector's ``min_object_disparity_px``: a
+        facade nearer than that would have given disparities). A NaN wall disparity cannot be checked
+        and agrees."""
         d = getattr(obs, "disparity_px", None)
         if self.vp_facade_tol_px is None or d is None or not np.isfinite(wall_disparity_px):
             return True
@@ -844,8 +847,8 @@ class RoughMapLocalizer:
         """Disparity of map wall ``w`` at column ``u_px`` (principal-point relative) seen from ``pose``
         and its std from the position covariance ``P_xy`` (the range along the ray to the wall's line
         ``r = (c - p) . n / (ray . n)`` moves by ``-n / (ray . n)`` per metre of position; ``d = f b /
-        Z``, ``sigma_d = d^2 sigma_Z / f b``; the building's offset and the heading left out); NaN where
-        that column's ray misses the wall."""
+        Z``, ``sigma_d = d^2 sigma_Z / f b``; the building's offset and the heading left out; ``ray . n``
+        floored at 0.1, a wall seen at grazing incidence); NaN where that column's ray misses the wall."""
         f = self.camera.focal_px
         off = np.arctan(u_px / f)
         ang = pose[2] - off

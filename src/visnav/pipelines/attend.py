@@ -338,7 +338,7 @@ def train_task(
         selector = _selector(model, settings, "select")
         visited = record_policy_episodes(
             spec,
-            lambda image, sel=selector: sel.step(image).action,
+            selector,
             settings.aggregate_episodes,
             _rng(seed, task_id, 7, r),
             reset=selector.reset,

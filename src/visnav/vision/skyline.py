@@ -193,7 +193,10 @@ class SkylineDetector:
         self.sigma_u_px = sigma_u_px
         self.sigma_d_floor_px = sigma_d_floor_px
         self.sigma_theta_floor_rad = sigma_theta_floor_rad
-        self.facade_rows_px = tuple(int(v) for v in facade_rows_px)
+        rows_from_to = tuple(int(v) for v in facade_rows_px)
+        if len(rows_from_to) != 2 or not 0 <= rows_from_to[0] < rows_from_to[1]:
+            raise ConfigError(f"facade_rows_px ({facade_rows_px!r}) must be (from, to) with 0 <= from < to")
+        self.facade_rows_px = rows_from_to
         if not isinstance(camera, StereoCamera):
             raise ConfigError(f"camera must be a StereoCamera, got {type(camera).__name__}")
         for name in (
@@ -207,8 +210,6 @@ class SkylineDetector:
             check_positive(name, getattr(self, name))
         if self.texture_window < 3 or self.texture_window % 2 == 0:
             raise ConfigError(f"texture_window ({self.texture_window}) must be odd and >= 3")
-        if not 0 <= self.facade_rows_px[0] < self.facade_rows_px[1]:
-            raise ConfigError(f"facade_rows_px ({facade_rows_px!r}) must be (from, to) with 0 <= from < to")
         if self.min_segment_px < 3:
             raise ConfigError(f"min_segment_px ({self.min_segment_px}) must be >= 3")
 
