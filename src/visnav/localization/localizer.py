@@ -288,9 +288,13 @@ class RoughMapLocalizer:
         hit = ray_segment_intersection(pose[:2], np.arctan2(d[:, 1], d[:, 0]), segs[near])
         return hit >= dist - tol_m
 
+    def _columns(self, cxy: FloatArray) -> FloatArray:
+        """Image columns (principal-point relative) of camera-frame points ``cxy`` (x ahead, y left)."""
+        return -self.camera.focal_px * cxy[:, 1] / np.maximum(cxy[:, 0], 1e-9)
+
     def _in_view(self, pose: FloatArray, pts: FloatArray) -> NDArray[np.bool_]:
         cxy = self._camera_xy(pose, pts)
-        u = self.camera.cx_px - self.camera.focal_px * cxy[:, 1] / np.maximum(cxy[:, 0], 1e-9)
+        u = self.camera.cx_px + self._columns(cxy)
         rng = np.hypot(cxy[:, 0], cxy[:, 1])
         return (cxy[:, 0] > 1.0) & (u >= 0) & (u <= self.camera.width_px - 1) & (rng <= self.max_range_m)
 
@@ -777,6 +781,8 @@ class RoughMapLocalizer:
         buildings = {p.building for p in paired}
         walls_of = {w.wall_id: w for w in self.rough_map.walls}
         predicted: list[tuple[MapWall, tuple[float, float]]] | None = None  # computed once, if needed
+        pose = hyp.result.x[:3] if hyp.result is not None else self.pose  # the joint solution's
+        P_xy = hyp.result.P[:2, :2] if hyp.result is not None else self.pose_cov[:2, :2]
         out: list[Pairing | None] = []
         for i, obs in enumerate(vps):
             seg = getattr(obs, "segment", None)
@@ -798,8 +804,6 @@ class RoughMapLocalizer:
                     if c.building in buildings and _direction_key(walls_of[c.feature_id]) in dirs
                 ]
             elif seg is not None and buildings:  # none below it: a paired building's wall predicted there
-                pose = hyp.result.x[:3] if hyp.result is not None else self.pose
-                P_xy = hyp.result.P[:2, :2] if hyp.result is not None else self.pose_cov[:2, :2]
                 if predicted is None:
                     predicted = self._predicted_columns(pose, buildings)
                 keys = {
@@ -859,8 +863,7 @@ class RoughMapLocalizer:
         fb = f * self.camera.baseline_m
         d = fb / max(rng * np.cos(off), 1e-6)
         ray = np.array([np.cos(ang), np.sin(ang)])
-        t = np.asarray(w.p2_xy, dtype=float) - np.asarray(w.p1_xy, dtype=float)
-        n = np.array([-t[1], t[0]]) / max(float(np.hypot(*t)), 1e-9)
+        n = w.outward_normal
         sigma_r = float(np.sqrt(max(n @ P_xy @ n, 0.0))) / max(abs(float(ray @ n)), 0.1)
         return d, d * d * sigma_r * np.cos(off) / fb
 
@@ -875,8 +878,7 @@ class RoughMapLocalizer:
                 continue  # the ray casts below are the cost: only the candidates' walls
             pts = self._seen_points(pose, w)
             if len(pts):
-                cxy = self._camera_xy(pose, pts)
-                u = -self.camera.focal_px * cxy[:, 1] / cxy[:, 0]
+                u = self._columns(self._camera_xy(pose, pts))
                 out.append((w, (float(u.min()), float(u.max()))))
         return out
 
